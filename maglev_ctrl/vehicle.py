@@ -1,0 +1,551 @@
+"""The symbolic UTM vehicle in CasADi: 3D (146 states) and its 2D symmetric reduction (68).
+
+Conventions (paper notes): x along the track, y lateral, z positive **downward**.
+All vehicle states are deviations from the levitated static state at the nominal gap
+z_o, where every magnet carries F_o = (m_c + n_b m_b) g / n_magnets (Eq. 12).
+
+Generalised coordinates, per body, in the paper's order (Eq. 35a):
+``y, z, roll (theta_x), pitch (theta_y), yaw (theta_z)``.
+
+Every interface is one kinematic map (a constant matrix):
+
+* secondary suspension *i* of bogie *j*: ``z_cb = Gz q``, ``y_cb = Gy q`` (Eqs. 3, 10);
+  generalised forces ``-Gz^T (k z_cb + c z_cb') - Gy^T (...)``, Eqs. (5)-(17);
+* magnet *k* of bogie *j*: vertical gap ``Jz q - z_rail`` (Eq. 20) and lateral offset
+  ``Jy q - y_rail`` (Eq. 26).  The magnet's attraction dF = k_i di - k_em gap (Eq. 23)
+  acts on the bogie as ``-Jz^T dF`` and on the rail as ``+dF`` (down); the guidance
+  force ``-K_ey dy`` acts on the bogie as ``Jy^T (-K_ey dy)`` and on the rail as
+  ``+K_ey dy`` (erratum 2: restoring on the magnet, equal and opposite on the rail);
+* sensor *s*: gap ``Jsz q - z_rail`` (Eq. 21).
+
+Each sensor closes one loop (current Eq. 24 driven by the sensor gap rate; UTM observer
+Eqs. 27-28 with the 5x2 L_s of erratum 1); the loop's current flows in the magnets that
+``vehicle.magnet.loop`` assigns to it.
+
+The model is built once and locked: :class:`VehicleModel` holds named
+``casadi.Function`` objects (``dynamics``, ``outputs``) with inputs ``x``, ``u``,
+``loop_gain`` and the exact Jacobians ``A, B, C, D`` (``loop_gain`` scales each
+controller's voltage; 1 = closed, 0 = that loop broken, see :mod:`maglev_ctrl.linear`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+
+from .params import ParameterError, Params, default_params
+
+__all__ = ["EMSConstants", "VehicleModel", "build_vehicle", "controller_matrices"]
+
+DOF_NAMES = ("y", "z", "roll", "pitch", "yaw")
+IY, IZ, IRX, IRY, IRZ = range(5)
+
+
+@dataclass(frozen=True)
+class EMSConstants:
+    """Linearised electromagnet constants at the static state (Eqs. 12, 25, 26)."""
+
+    F_o: float  # static force per magnet, N
+    i_o: float  # static current, A
+    k_i: float  # current gain dF/di, N/A
+    k_em: float  # negative stiffness dF/d(gap) magnitude, N/m (k_z of Eq. 25; renamed, erratum 3)
+    L_o: float  # inductance, H
+    K_ey: float  # lateral guidance stiffness per magnet, N/m (Eq. 26)
+    v_o: float  # static voltage R i_o, V
+
+    @classmethod
+    def from_params(cls, p: Params) -> "EMSConstants":
+        n_mag = p["vehicle.n_bogies"] * p["vehicle.magnets_per_bogie"]
+        weight = (p["vehicle.cabin.mass"] + p["vehicle.n_bogies"] * p["vehicle.bogie.mass"]) * p["vehicle.gravity"]
+        F_o = weight / n_mag
+        c = p["vehicle.magnet.mu0"] * p["vehicle.magnet.turns"] ** 2 * p["vehicle.magnet.pole_area"]
+        z_o = p["vehicle.magnet.nominal_gap"]
+        i_o = z_o * math.sqrt(4.0 * F_o / c)
+        return cls(
+            F_o=F_o,
+            i_o=i_o,
+            k_i=c * i_o / (2 * z_o**2),
+            k_em=c * i_o**2 / (2 * z_o**3),
+            L_o=c / (2 * z_o),
+            K_ey=2 * F_o / (math.pi * p["vehicle.magnet.pole_width"]),
+            v_o=p["vehicle.magnet.resistance"] * i_o,
+        )
+
+
+def controller_matrices(p: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """UTM observer (Eq. 28) and voltage law (Eq. 27) of one loop.
+
+    Returns ``(A_s, L_s, c, k1)`` with ``xhat' = A_s xhat + L_s [gap'', gap]`` and
+    ``dv = k1 gap'' + c . xhat``.  ``L_s`` is the 5x2 reading of erratum 1.
+    """
+    c = p.section("controller")
+    T1, T2, T3, T4, T5 = (c[f"T{i}"] for i in range(1, 6))
+    V1, V2, V3 = c["V1"], c["V2"], c["V3"]
+    k1, k2, k3, k4, k5 = (c[f"k{i}"] for i in range(1, 6))
+    A_s = np.array([
+        [0, 1 / T3, 0, -1 / T3, 0],
+        [-1 / T1, -V1 / T3, 0, V1 / T1, 0],
+        [0, 1 / T2, -V2 / T2, 0, V2 / T2],
+        [0, 0, 0, -V3 / T4, -1 / T4],
+        [0, 0, 0, 1 / T5, 0],
+    ])
+    L_s = np.array([[0, 0], [1 / T1, 0], [0, 0], [0, 1 / T4], [0, 0]])
+    cvec = np.array([-k1, -k1 * V1 + k2, k3, k1 * V1 + k4, k5])
+    return A_s, L_s, cvec, k1
+
+
+@dataclass
+class _Kinematics:
+    """Constant kinematic maps of the 3D vehicle (rows: interface points, cols: 25 DOF)."""
+
+    Gz: np.ndarray  # suspension vertical relative displacement z_cb (Eq. 3)
+    Gy: np.ndarray  # suspension lateral relative displacement y_cb (Eq. 10)
+    Jz: np.ndarray  # magnet vertical gap from body motion (Eq. 20)
+    Jy: np.ndarray  # magnet lateral offset from body motion (Eq. 26)
+    Jsz: np.ndarray  # sensor gap from body motion (Eq. 21)
+    Jsa: np.ndarray  # sensor point absolute vertical position (same as Jsz: rail excluded)
+    Pz: np.ndarray  # cabin points vertical position
+    Py: np.ndarray  # cabin points lateral position
+
+
+def _kinematics(p: Params) -> _Kinematics:
+    nb = p["vehicle.n_bogies"]
+    ndof = 5 * (nb + 1)
+    ax = p["vehicle.bogie.x"]
+    bx, by = p["vehicle.spring.x"], p["vehicle.spring.y"]
+    ex, ey = p["vehicle.magnet.x"], p["vehicle.magnet.y"]
+    sx, sy = p["vehicle.sensor.x"], p["vehicle.sensor.y"]
+    Hc, Hb = p["vehicle.cabin.height"], p["vehicle.bogie.height"]
+    ni, nk, ns = len(bx), len(ex), len(sx)
+    Gz = np.zeros((nb * ni, ndof))
+    Gy = np.zeros((nb * ni, ndof))
+    Jz = np.zeros((nb * nk, ndof))
+    Jy = np.zeros((nb * nk, ndof))
+    Jsz = np.zeros((nb * ns, ndof))
+    for j in range(nb):
+        b = 5 * (j + 1)  # bogie j's first DOF
+        for i in range(ni):
+            r = j * ni + i
+            # Eq. (3): {z_c - (a_jx + b_ix) th_cy + b_iy th_cx} - {z_bj - b_ix th_bjy + b_iy th_bjx}
+            Gz[r, IZ] = 1.0
+            Gz[r, IRY] = -(ax[j] + bx[i])
+            Gz[r, IRX] = by[i]
+            Gz[r, b + IZ] = -1.0
+            Gz[r, b + IRY] = bx[i]
+            Gz[r, b + IRX] = -by[i]
+            # Eq. (10): {y_c + H_c th_cx + (a_jx + b_ix) th_cz} - {y_bj - H_b th_bjx + b_ix th_bjz}
+            Gy[r, IY] = 1.0
+            Gy[r, IRX] = Hc
+            Gy[r, IRZ] = ax[j] + bx[i]
+            Gy[r, b + IY] = -1.0
+            Gy[r, b + IRX] = Hb
+            Gy[r, b + IRZ] = -bx[i]
+        for k in range(nk):
+            r = j * nk + k
+            # Eq. (20): z_bj - e_kx th_bjy + e_ky th_bjx  (- z_r - z_g)
+            Jz[r, b + IZ] = 1.0
+            Jz[r, b + IRY] = -ex[k]
+            Jz[r, b + IRX] = ey[k]
+            # Eq. (26): y_bj + H_b th_bjx + e_kx th_bjz  (- y_r - y_g)
+            Jy[r, b + IY] = 1.0
+            Jy[r, b + IRX] = Hb
+            Jy[r, b + IRZ] = ex[k]
+        for s in range(ns):
+            r = j * ns + s
+            # Eq. (21): z_bj - s_sx th_bjy + s_sy th_bjx  (- z_r - z_g)
+            Jsz[r, b + IZ] = 1.0
+            Jsz[r, b + IRY] = -sx[s]
+            Jsz[r, b + IRX] = sy[s]
+    npnt = p["vehicle.cabin_points.count"]
+    px, py = p["vehicle.cabin_points.x"], p["vehicle.cabin_points.y"]
+    Pz = np.zeros((npnt, ndof))
+    Py = np.zeros((npnt, ndof))
+    for r in range(npnt):
+        # same sign pattern as the cabin side of Eq. (3)
+        Pz[r, IZ], Pz[r, IRY], Pz[r, IRX] = 1.0, -px[r], py[r]
+        # lateral at floor level (centre of gravity height): y_c + x th_cz
+        Py[r, IY], Py[r, IRZ] = 1.0, px[r]
+    return _Kinematics(Gz, Gy, Jz, Jy, Jsz, Jsz.copy(), Pz, Py)
+
+
+def _hash_params(p: Params, kind: str) -> str:
+    blob = json.dumps({"kind": kind, "params": {k: v for k, v in sorted(p.to_dict().items())
+                                                  if k.startswith(("vehicle.", "controller."))}},
+                      sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """Names and index groups of one model's states, inputs and outputs."""
+
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    outputs: tuple[str, ...]
+    groups: dict = field(default_factory=dict)
+
+
+class VehicleModel:
+    """A locked, named CasADi model of one vehicle on rigid or moving rails.
+
+    Attributes
+    ----------
+    kind : ``"3d"`` or ``"2d"``
+    state_names, input_names, output_names : tuple of str
+    dynamics : casadi.Function ``(x, u, loop_gain) -> (xdot)``
+    outputs : casadi.Function ``(x, u, loop_gain) -> (y)``
+    A, B, C, D : numpy arrays, exact Jacobians at ``loop_gain = 1``
+    ems : :class:`EMSConstants`
+    """
+
+    def __init__(self, params: Params, kind: str, dynamics: ca.Function, outputs: ca.Function,
+                 layout: _Layout, ems: EMSConstants, kin: _Kinematics, n_loops: int):
+        self.params = params
+        self.kind = kind
+        self.dynamics = dynamics
+        self.outputs = outputs
+        self.state_names = layout.states
+        self.input_names = layout.inputs
+        self.output_names = layout.outputs
+        self.groups = layout.groups
+        self.ems = ems
+        self.kinematics = kin
+        self.n_loops = n_loops
+        self.model_hash = _hash_params(params, kind)
+        for f in (dynamics, outputs):
+            if f.has_free():
+                raise RuntimeError(f"internal error: {f.name()} has free variables {f.get_free()}")
+        x, u, g = ca.SX.sym("x", self.n_states), ca.SX.sym("u", self.n_inputs), ca.SX.sym("g", n_loops)
+        xd = dynamics(x, u, g)
+        y = outputs(x, u, g)
+        self._jac = ca.Function(
+            f"{dynamics.name()}_linear", [g], [ca.jacobian(xd, x), ca.jacobian(xd, u), ca.jacobian(y, x),
+                                               ca.jacobian(y, u)],
+            ["loop_gain"], ["A", "B", "C", "D"])
+        # the linearised model is affine in x and u: its Jacobians must not depend on them
+        jac_all = ca.vertcat(*[ca.vec(ca.jacobian(e, v)) for e in (xd, y) for v in (x, u)])
+        if ca.depends_on(jac_all, ca.vertcat(x, u)):
+            raise RuntimeError("internal error: the vehicle model is not linear in its states and inputs")
+        A, B, C, D = self.linearize()
+        self.A, self.B, self.C, self.D = A, B, C, D
+
+    # ------------------------------------------------------------------ sizes
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def n_inputs(self) -> int:
+        return len(self.input_names)
+
+    @property
+    def n_outputs(self) -> int:
+        return len(self.output_names)
+
+    def linearize(self, loop_gain: Sequence[float] | float = 1.0):
+        """Exact ``(A, B, C, D)`` at the given per-loop gain(s)."""
+        g = np.broadcast_to(np.asarray(loop_gain, float), (self.n_loops,))
+        A, B, C, D = self._jac(g)
+        return tuple(np.asarray(ca.DM(M)) for M in (A, B, C, D))
+
+    # ------------------------------------------------------------------ names
+    def index(self, names: str | Sequence[str], where: str = "outputs") -> list[int]:
+        """Indices of named states/inputs/outputs (``where``); a clear error for unknown names."""
+        table = {"states": self.state_names, "inputs": self.input_names, "outputs": self.output_names}[where]
+        lut = {n: i for i, n in enumerate(table)}
+        if isinstance(names, str):
+            names = [names]
+        missing = [n for n in names if n not in lut]
+        if missing:
+            raise KeyError(f"{self.kind} vehicle has no {where[:-1]} named {missing[0]!r}; e.g. "
+                           f"{list(table[:3])} ... ({len(table)} in all)")
+        return [lut[n] for n in names]
+
+    def loop_names(self) -> list[str]:
+        return list(self.groups["loops"])
+
+    def __repr__(self) -> str:
+        return (f"VehicleModel({self.kind}: {self.n_states} states, {self.n_inputs} inputs, "
+                f"{self.n_outputs} outputs, hash {self.model_hash})")
+
+
+# --------------------------------------------------------------------------- 3D build
+def _build_3d(p: Params) -> VehicleModel:
+    ems = EMSConstants.from_params(p)
+    kin = _kinematics(p)
+    nb = p["vehicle.n_bogies"]
+    nk = p["vehicle.magnets_per_bogie"]
+    ns = p["vehicle.sensors_per_bogie"]
+    ni = p["vehicle.springs_per_bogie"]
+    ndof = 5 * (nb + 1)
+    nl = nb * ns
+    nm = nb * nk
+    loop_of = [j * ns + (p["vehicle.magnet.loop"][k] - 1) for j in range(nb) for k in range(nk)]
+    A_s, L_s, cvec, k1 = controller_matrices(p)
+    mode = p["controller.acceleration_signal"]
+    guid = p["vehicle.magnet.guidance_sign"]
+
+    mass = np.zeros(ndof)
+    mass[:5] = [p["vehicle.cabin.mass"]] * 2 + list(p["vehicle.cabin.inertia"])
+    for j in range(nb):
+        mass[5 * (j + 1):5 * (j + 2)] = [p["vehicle.bogie.mass"]] * 2 + list(p["vehicle.bogie.inertia"])
+    kz, ky = p["vehicle.suspension.k_vertical"], p["vehicle.suspension.k_lateral"]
+    cz, cy = p["vehicle.suspension.c_vertical"], p["vehicle.suspension.c_lateral"]
+    R, L = p["vehicle.magnet.resistance"], ems.L_o
+
+    # ---- names
+    bodies = ["cabin"] + [f"bogie{j + 1}" for j in range(nb)]
+    dof = [f"{b}.{d}" for b in bodies for d in DOF_NAMES]
+    loops = [f"bogie{j + 1}.loop{s + 1}" for j in range(nb) for s in range(ns)]
+    sensors = [f"bogie{j + 1}.sensor{s + 1}" for j in range(nb) for s in range(ns)]
+    magnets = [f"bogie{j + 1}.magnet{k + 1}" for j in range(nb) for k in range(nk)]
+    springs = [f"bogie{j + 1}.spring{i + 1}" for j in range(nb) for i in range(ni)]
+    states = dof + [d + "_dot" for d in dof] + [f"{l}.current" for l in loops] + \
+        [f"{l}.obs{m + 1}" for l in loops for m in range(5)]
+    inputs = [f"{m}.rail_z" for m in magnets] + [f"{m}.rail_y" for m in magnets] + \
+        [f"{s}.rail_{q}" for s in sensors for q in ("z", "z_dot", "z_ddot")] + [f"{l}.voltage" for l in loops]
+
+    # ---- symbols
+    x = ca.SX.sym("x", len(states))
+    u = ca.SX.sym("u", len(inputs))
+    g = ca.SX.sym("loop_gain", nl)
+    q, qd = x[:ndof], x[ndof:2 * ndof]
+    cur = x[2 * ndof:2 * ndof + nl]
+    obs = ca.reshape(x[2 * ndof + nl:], 5, nl)  # column l = observer of loop l
+    zr_m, yr_m = u[:nm], u[nm:2 * nm]
+    su = ca.reshape(u[2 * nm:2 * nm + 3 * nl], 3, nl)
+    zr_s, zrd_s, zrdd_s = su[0, :].T, su[1, :].T, su[2, :].T
+    v_ext = u[2 * nm + 3 * nl:]
+
+    DM = ca.DM
+    Gz, Gy, Jz, Jy, Jsz = (DM(M) for M in (kin.Gz, kin.Gy, kin.Jz, kin.Jy, kin.Jsz))
+    # secondary suspension
+    zcb, ycb = ca.mtimes(Gz, q), ca.mtimes(Gy, q)
+    f_sz = kz * zcb + cz * ca.mtimes(Gz, qd)
+    f_sy = ky * ycb + cy * ca.mtimes(Gy, qd)
+    # magnets: loop current in each magnet through a constant incidence matrix
+    Minc = np.zeros((nm, nl))
+    Minc[np.arange(nm), loop_of] = 1.0
+    gap_m = ca.mtimes(Jz, q) - zr_m
+    dF = ems.k_i * ca.mtimes(DM(Minc), cur) - ems.k_em * gap_m  # Eq. (23), attraction deviation
+    dy_m = ca.mtimes(Jy, q) - yr_m
+    Fy_mag = -ems.K_ey * dy_m  # guidance force on the magnet, restoring (erratum 2)
+    sign_y = 1.0 if guid == "restoring" else -1.0  # 'paper': printed sign of Eqs. (13), (15), (17)
+    Q = -ca.mtimes(Gz.T, f_sz) - ca.mtimes(Gy.T, f_sy) - ca.mtimes(Jz.T, dF) + sign_y * ca.mtimes(Jy.T, Fy_mag)
+    qdd = Q / DM(mass)
+    # sensors
+    gap_s = ca.mtimes(Jsz, q) - zr_s
+    gapd_s = ca.mtimes(Jsz, qd) - zrd_s
+    acc_abs_s = ca.mtimes(Jsz, qdd)
+    gapdd_s = acc_abs_s - zrdd_s
+    meas_acc = gapdd_s if mode == "gap" else acc_abs_s
+    # controller (Eqs. 27-28), one column per loop
+    v_ctrl = k1 * meas_acc + ca.mtimes(DM(cvec).T, obs).T
+    obs_dot = ca.mtimes(DM(A_s), obs) + ca.mtimes(DM(L_s[:, 0]), meas_acc.T) + ca.mtimes(DM(L_s[:, 1]), gap_s.T)
+    v_applied = g * v_ctrl + v_ext
+    cur_dot = (ems.k_em / ems.k_i) * gapd_s - (R / L) * cur + v_applied / L  # Eq. (24)
+    xdot = ca.vertcat(qd, qdd, cur_dot, ca.vec(obs_dot))
+
+    # ---- outputs
+    Pz, Py = DM(kin.Pz), DM(kin.Py)
+    npnt = kin.Pz.shape[0]
+    out_list: list[tuple[str, ca.SX]] = []
+    out_list += [(f"{s}.gap", gap_s[i]) for i, s in enumerate(sensors)]
+    out_list += [(f"{s}.gap_dot", gapd_s[i]) for i, s in enumerate(sensors)]
+    out_list += [(f"{s}.gap_ddot", gapdd_s[i]) for i, s in enumerate(sensors)]
+    out_list += [(f"{s}.acc_z", acc_abs_s[i]) for i, s in enumerate(sensors)]
+    out_list += [(f"{l}.current", cur[i]) for i, l in enumerate(loops)]
+    out_list += [(f"{l}.voltage_ctrl", v_ctrl[i]) for i, l in enumerate(loops)]
+    out_list += [(f"{l}.voltage", v_applied[i]) for i, l in enumerate(loops)]
+    out_list += [(f"{m}.gap", gap_m[i]) for i, m in enumerate(magnets)]
+    out_list += [(f"{m}.force_z", dF[i]) for i, m in enumerate(magnets)]
+    out_list += [(f"{m}.force_y", sign_y * Fy_mag[i]) for i, m in enumerate(magnets)]
+    out_list += [(f"{m}.rail_force_z", dF[i]) for i, m in enumerate(magnets)]
+    out_list += [(f"{m}.rail_force_y", -Fy_mag[i]) for i, m in enumerate(magnets)]
+    out_list += [(f"{m}.lateral_offset", dy_m[i]) for i, m in enumerate(magnets)]
+    out_list += [(f"cabin.acc_{d}", qdd[i]) for i, d in enumerate(DOF_NAMES)]
+    out_list += [(f"bogie{j + 1}.acc_{d}", qdd[5 * (j + 1) + i]) for j in range(nb) for i, d in enumerate(DOF_NAMES)]
+    out_list += [(f"cabin.point{r + 1}.acc_z", ca.mtimes(Pz[r, :], qdd)) for r in range(npnt)]
+    out_list += [(f"cabin.point{r + 1}.acc_y", ca.mtimes(Py[r, :], qdd)) for r in range(npnt)]
+    out_list += [(f"{s}.stroke_z", zcb[i]) for i, s in enumerate(springs)]
+    out_list += [(f"{s}.stroke_y", ycb[i]) for i, s in enumerate(springs)]
+    outputs = [n for n, _ in out_list]
+    y = ca.vertcat(*[e for _, e in out_list])
+
+    f = ca.Function("vehicle3d_dynamics", [x, u, g], [xdot], ["x", "u", "loop_gain"], ["xdot"])
+    h = ca.Function("vehicle3d_outputs", [x, u, g], [y], ["x", "u", "loop_gain"], ["y"])
+    groups = {
+        "dof": dof, "loops": loops, "sensors": sensors, "magnets": magnets, "springs": springs,
+        "mass": mass, "magnet_loop": loop_of,
+    }
+    return VehicleModel(p, "3d", f, h, _Layout(tuple(states), tuple(inputs), tuple(outputs), groups), ems, kin, nl)
+
+
+# --------------------------------------------------------------------------- 2D reduction
+def _mirror_pairs(xs: Sequence[float], ys: Sequence[float], what: str) -> list[tuple[int, int]]:
+    """Pair each +y item with the -y item at the same x (the 2D model merges them)."""
+    pairs = []
+    used = set()
+    for a in range(len(xs)):
+        if ys[a] <= 0 or a in used:
+            continue
+        partner = [b for b in range(len(xs)) if b not in used and b != a and abs(xs[b] - xs[a]) < 1e-9
+                   and abs(ys[b] + ys[a]) < 1e-9]
+        if not partner:
+            raise ParameterError(f"vehicle.{what}: item {a + 1} at x={xs[a]}, y={ys[a]} has no mirror image "
+                                 f"at y={-ys[a]}; expected a left/right symmetric vehicle for the 2D model")
+        used.update((a, partner[0]))
+        pairs.append((a, partner[0]))
+    if len(used) != len(xs):
+        raise ParameterError(f"vehicle.{what}: items {sorted(set(range(len(xs))) - used)} are not mirrored; "
+                             f"expected a left/right symmetric vehicle for the 2D model")
+    return pairs
+
+
+def _build_2d(p: Params, m3: VehicleModel) -> VehicleModel:
+    """Restrict the 3D model to left/right symmetric motion.
+
+    Symmetric states and inputs form an invariant subspace of the 3D dynamics; the 2D
+    model is ``f2(x2, u2) = P f3(T x2, S u2)`` with selection matrices T, S and a left
+    inverse P.  Nothing is re-derived, so the two models cannot disagree.
+    """
+    nb, ns, nk = p["vehicle.n_bogies"], p["vehicle.sensors_per_bogie"], p["vehicle.magnets_per_bogie"]
+    spairs = _mirror_pairs(p["vehicle.sensor.x"], p["vehicle.sensor.y"], "sensor")
+    mpairs = _mirror_pairs(p["vehicle.magnet.x"], p["vehicle.magnet.y"], "magnet")
+    loops_of_m = p["vehicle.magnet.loop"]
+    for a, b in mpairs:  # the loops of mirrored magnets must themselves be mirrored sensors
+        if (loops_of_m[a] - 1, loops_of_m[b] - 1) not in spairs:
+            raise ParameterError("vehicle.magnet.loop: mirrored magnets are driven by sensors that are not mirror "
+                                 "images; expected a left/right symmetric vehicle for the 2D model")
+    n3x, n3u = m3.n_states, m3.n_inputs
+    ndof3 = 5 * (nb + 1)
+    nl3 = nb * ns
+    kept_dof = [(0, IZ), (0, IRY)] + [(b, d) for b in range(1, nb + 1) for d in (IZ, IRY)]
+    names2_dof = [f"{'cabin' if b == 0 else f'bogie{b}'}.{DOF_NAMES[d]}" for b, d in kept_dof]
+    loops2 = [(j, pa) for j in range(nb) for pa in range(len(spairs))]
+    nl2 = len(loops2)
+    n2x = 2 * len(kept_dof) + nl2 + 5 * nl2
+    T = np.zeros((n3x, n2x))
+    Pm = np.zeros((n2x, n3x))
+    col = 0
+    for off in (0, ndof3):
+        for b, d in kept_dof:
+            T[off + 5 * b + d, col] = 1.0
+            Pm[col, off + 5 * b + d] = 1.0
+            col += 1
+    for (j, pa) in loops2:
+        a, bb = spairs[pa]
+        for s in (a, bb):
+            T[2 * ndof3 + j * ns + s, col] = 1.0
+        Pm[col, 2 * ndof3 + j * ns + a] = 1.0
+        col += 1
+    for (j, pa) in loops2:
+        a, bb = spairs[pa]
+        for m in range(5):
+            for s in (a, bb):
+                T[2 * ndof3 + nl3 + 5 * (j * ns + s) + m, col] = 1.0
+            Pm[col, 2 * ndof3 + nl3 + 5 * (j * ns + a) + m] = 1.0
+            col += 1
+    # inputs: vertical rail at each magnet pair, sensor pair signals, loop voltage; no lateral
+    nm3 = nb * nk
+    mag2 = [(j, pa) for j in range(nb) for pa in range(len(mpairs))]
+    n2u = len(mag2) + 3 * nl2 + nl2
+    S = np.zeros((n3u, n2u))
+    col = 0
+    for (j, pa) in mag2:
+        for k in mpairs[pa]:
+            S[j * nk + k, col] = 1.0
+        col += 1
+    for (j, pa) in loops2:
+        for qq in range(3):
+            for s in spairs[pa]:
+                S[2 * nm3 + 3 * (j * ns + s) + qq, col] = 1.0
+            col += 1
+    for (j, pa) in loops2:
+        for s in spairs[pa]:
+            S[2 * nm3 + 3 * nl3 + j * ns + s, col] = 1.0
+        col += 1
+    G = np.zeros((nl3, nl2))
+    for c2, (j, pa) in enumerate(loops2):
+        for s in spairs[pa]:
+            G[j * ns + s, c2] = 1.0
+
+    lname = [f"bogie{j + 1}.loop{pa + 1}" for (j, pa) in loops2]
+    sname = [f"bogie{j + 1}.sensor{pa + 1}" for (j, pa) in loops2]
+    mname = [f"bogie{j + 1}.magnet{pa + 1}" for (j, pa) in mag2]
+    states = names2_dof + [n + "_dot" for n in names2_dof] + [f"{l}.current" for l in lname] + \
+        [f"{l}.obs{m + 1}" for l in lname for m in range(5)]
+    inputs = [f"{m}.rail_z" for m in mname] + [f"{s}.rail_{q}" for s in sname for q in ("z", "z_dot", "z_ddot")] + \
+        [f"{l}.voltage" for l in lname]
+
+    x2, u2, g2 = ca.SX.sym("x", n2x), ca.SX.sym("u", n2u), ca.SX.sym("loop_gain", nl2)
+    x3, u3, g3 = ca.mtimes(ca.DM(T), x2), ca.mtimes(ca.DM(S), u2), ca.mtimes(ca.DM(G), g2)
+    xdot2 = ca.mtimes(ca.DM(Pm), m3.dynamics(x3, u3, g3))
+    y3 = m3.outputs(x3, u3, g3)
+    # outputs: the representative (+y) member of each pair; forces of a 2D magnet are the pair's sum
+    sel: list[tuple[str, ca.SX]] = []
+    idx3 = {n: i for i, n in enumerate(m3.output_names)}
+    sname3 = m3.groups["sensors"]
+    lname3 = m3.groups["loops"]
+    mname3 = m3.groups["magnets"]
+    for q3 in ("gap", "gap_dot", "gap_ddot", "acc_z"):
+        for c2, (j, pa) in enumerate(loops2):
+            sel.append((f"{sname[c2]}.{q3}", y3[idx3[f"{sname3[j * ns + spairs[pa][0]]}.{q3}"]]))
+    for q3 in ("current", "voltage_ctrl", "voltage"):
+        for c2, (j, pa) in enumerate(loops2):
+            sel.append((f"{lname[c2]}.{q3}", y3[idx3[f"{lname3[j * ns + spairs[pa][0]]}.{q3}"]]))
+    for q3, summed in (("gap", False), ("force_z", True), ("rail_force_z", True)):
+        for c2, (j, pa) in enumerate(mag2):
+            ks = mpairs[pa] if summed else mpairs[pa][:1]
+            sel.append((f"{mname[c2]}.{q3}", sum(y3[idx3[f"{mname3[j * nk + k]}.{q3}"]] for k in ks)))
+    for d in ("z", "pitch"):
+        sel.append((f"cabin.acc_{d}", y3[idx3[f"cabin.acc_{d}"]]))
+    for j in range(nb):
+        for d in ("z", "pitch"):
+            sel.append((f"bogie{j + 1}.acc_{d}", y3[idx3[f"bogie{j + 1}.acc_{d}"]]))
+    for r in range(m3.kinematics.Pz.shape[0]):
+        sel.append((f"cabin.point{r + 1}.acc_z", y3[idx3[f"cabin.point{r + 1}.acc_z"]]))
+    ni = p["vehicle.springs_per_bogie"]
+    bpairs = _mirror_pairs(p["vehicle.spring.x"], p["vehicle.spring.y"], "spring")
+    for j in range(nb):
+        for pa, (a, _) in enumerate(bpairs):
+            sel.append((f"bogie{j + 1}.spring{pa + 1}.stroke_z", y3[idx3[f"bogie{j + 1}.spring{a + 1}.stroke_z"]]))
+    outputs = [n for n, _ in sel]
+    y2 = ca.vertcat(*[e for _, e in sel])
+    f = ca.Function("vehicle2d_dynamics", [x2, u2, g2], [xdot2], ["x", "u", "loop_gain"], ["xdot"])
+    h = ca.Function("vehicle2d_outputs", [x2, u2, g2], [y2], ["x", "u", "loop_gain"], ["y"])
+    mass3 = m3.groups["mass"]
+    groups = {
+        "dof": names2_dof, "loops": lname, "sensors": sname, "magnets": mname,
+        "mass": np.array([mass3[5 * b + d] for b, d in kept_dof]),
+        "magnet_loop": [j * len(spairs) + spairs.index(next(sp for sp in spairs if loops_of_m[mpairs[pa][0]] - 1
+                                                               == sp[0])) for (j, pa) in mag2],
+        "T": T, "S": S, "P": Pm, "G": G, "magnet_pairs": mpairs, "sensor_pairs": spairs,
+    }
+    kin2 = _Kinematics(*(np.zeros((0, 0)) for _ in range(8)))
+    return VehicleModel(p, "2d", f, h, _Layout(tuple(states), tuple(inputs), tuple(outputs), groups), m3.ems,
+                        kin2, nl2)
+
+
+_CACHE: dict[str, VehicleModel] = {}
+
+
+def build_vehicle(params: Params | None = None, kind: str = "3d") -> VehicleModel:
+    """Build (or fetch from the in-process cache) the locked vehicle model."""
+    p = params or default_params()
+    if kind not in ("3d", "2d"):
+        raise ParameterError(f"model: value {kind!r}; expected '3d' or '2d'")
+    key = _hash_params(p, kind)
+    if key not in _CACHE:
+        if kind == "3d":
+            _CACHE[key] = _build_3d(p)
+        else:
+            _CACHE[key] = _build_2d(p, build_vehicle(p, "3d"))
+    return _CACHE[key]

@@ -1,0 +1,1 @@
+"""Packaged parameter and scenario files (installed as maglev_ctrl._models)."""
