@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass
+from types import MappingProxyType
 from importlib import resources
 from pathlib import Path
 from typing import Any, Iterable, Mapping
@@ -176,17 +177,29 @@ def _section_of(key: str) -> str:
 
 
 def models_dir() -> Path:
-    """The packaged ``models/`` directory (parameter and scenario files)."""
-    return Path(str(resources.files("maglev_ctrl._models")))
+    """The packaged ``models/`` directory (parameter and scenario files).
+
+    Installed, ``models/`` is the subpackage ``maglev_ctrl._models``; imported from a
+    source checkout (e.g. ``python -m pytest`` in the repository, which puts the
+    checkout first on ``sys.path``) it is the repository's ``models/`` folder.
+    """
+    try:
+        return Path(str(resources.files("maglev_ctrl._models")))
+    except ModuleNotFoundError:
+        here = Path(__file__).resolve().parent.parent / "models"
+        if (here / SECTION_FILES["vehicle"]).is_file():
+            return here
+        raise
 
 
 def _is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-def _check_scalar(spec: Spec, v: Any, where: str, key: str) -> Any:
+def _check_scalar(spec: Spec, v: Any, where: str, key: str, item: int | None = None) -> Any:
     def bad(why: str) -> ParameterError:
-        return ParameterError(f"{where}: key '{key}': value {v!r} {why}; expected {spec.expectation()}")
+        at = f" item {item + 1}" if item is not None else ""
+        return ParameterError(f"{where}: key '{key}':{at} value {v!r} {why}; expected {spec.expectation()}")
 
     if spec.kind == "float":
         if not _is_number(v):
@@ -237,7 +250,7 @@ def check_value(key: str, value: Any, where: str, lengths: Mapping[str, Any] | N
     if n is not None and len(value) != n:
         raise ParameterError(f"{where}: key '{key}': value {list(value)!r} has {len(value)} items; expected "
                              f"{n} items ({spec.length if isinstance(spec.length, str) else 'fixed'})")
-    return tuple(_check_scalar(spec, v, where, key) for v in value)
+    return tuple(_check_scalar(spec, v, where, key, i) for i, v in enumerate(value))
 
 
 def _flatten(tree: Mapping[str, Any], where: str, prefix: str = "") -> dict[str, dict[str, Any]]:
@@ -246,6 +259,9 @@ def _flatten(tree: Mapping[str, Any], where: str, prefix: str = "") -> dict[str,
         key = f"{prefix}{name}"
         if not isinstance(node, dict):
             raise ParameterError(f"{where}: key '{key}': value {node!r} is a bare value; expected a table "
+                                 f"{{ value = ..., unit = \"...\", source = \"...\" }}")
+        if "value" not in node and node and set(node) <= LEAF_KEYS:
+            raise ParameterError(f"{where}: key '{key}': field 'value' is missing (fields {sorted(node)}); expected "
                                  f"{{ value = ..., unit = \"...\", source = \"...\" }}")
         if "value" in node:
             extra = set(node) - LEAF_KEYS
@@ -265,6 +281,10 @@ def _flatten(tree: Mapping[str, Any], where: str, prefix: str = "") -> dict[str,
 
 def _cross_checks(values: Mapping[str, Any], where_of: Mapping[str, str]) -> None:
     """Geometry must match the declared counts and the sensor/magnet assignment."""
+    if "irregularity.Omega_min" in values and values["irregularity.Omega_min"] >= values["irregularity.Omega_max"]:
+        raise ParameterError(f"{where_of.get('irregularity.Omega_min', '?')}: key 'irregularity.Omega_min': value "
+                             f"{values['irregularity.Omega_min']!r}; expected less than irregularity.Omega_max "
+                             f"({values['irregularity.Omega_max']!r})")
     if "vehicle.n_bogies" not in values:
         return
     m = values["vehicle.magnets_per_bogie"]
@@ -276,16 +296,18 @@ def _cross_checks(values: Mapping[str, Any], where_of: Mapping[str, str]) -> Non
             raise ParameterError(f"{w}: key 'vehicle.magnet.loop': value {s!r} (magnet {k + 1}) is not a sensor "
                                  f"number; expected 1..{ns} (vehicle.sensors_per_bogie)")
     for s in range(1, ns + 1):
-        members = [k for k in range(m) if loops[k] == s]
-        if not members:
+        if not any(loops[k] == s for k in range(m)):
             raise ParameterError(f"{w}: key 'vehicle.magnet.loop': value {list(loops)!r} assigns no magnet to "
                                  f"sensor {s}; expected every sensor to drive at least one magnet")
+    for s in range(1, ns + 1):
+        members = [k for k in range(m) if loops[k] == s]
         mean_x = sum(values["vehicle.magnet.x"][k] for k in members) / len(members)
         sx = values["vehicle.sensor.x"][s - 1]
         if abs(mean_x - sx) > 1e-6:
             raise ParameterError(
                 f"{where_of.get('vehicle.sensor.x', '?')}: key 'vehicle.sensor.x': value {sx!r} (sensor {s}) is not "
-                f"the mean x of the magnets it drives ({mean_x:.6g}); expected sensor between its magnets")
+                f"the mean x of the magnets it drives; expected {mean_x:.6g} (mean vehicle.magnet.x of magnets "
+                f"{[k + 1 for k in members]})")
         sides = {math.copysign(1.0, values["vehicle.magnet.y"][k]) for k in members}
         sy = math.copysign(1.0, values["vehicle.sensor.y"][s - 1])
         if sides != {sy}:
@@ -293,10 +315,6 @@ def _cross_checks(values: Mapping[str, Any], where_of: Mapping[str, str]) -> Non
                 f"{where_of.get('vehicle.sensor.y', '?')}: key 'vehicle.sensor.y': value "
                 f"{values['vehicle.sensor.y'][s - 1]!r} (sensor {s}) is not on the side of its magnets; expected "
                 f"the same sign as vehicle.magnet.y of magnets {[k + 1 for k in members]}")
-    if "irregularity.Omega_min" in values and values["irregularity.Omega_min"] >= values["irregularity.Omega_max"]:
-        raise ParameterError(f"{where_of.get('irregularity.Omega_min', '?')}: key 'irregularity.Omega_min': value "
-                             f"{values['irregularity.Omega_min']!r}; expected less than irregularity.Omega_max "
-                             f"({values['irregularity.Omega_max']!r})")
 
 
 @dataclass(frozen=True)
@@ -307,6 +325,10 @@ class Params:
     units: Mapping[str, str]
     sources: Mapping[str, str]
     origin: Mapping[str, str]  # key -> file (or 'override') it came from
+
+    def __post_init__(self):
+        for name in ("values", "units", "sources", "origin"):
+            object.__setattr__(self, name, MappingProxyType(dict(getattr(self, name))))
 
     def __getitem__(self, key: str) -> Any:
         try:
@@ -342,7 +364,7 @@ class Params:
             origin[key] = "override"
             sources[key] = "user override"
         lengths = {k: vals[k] for k in vals if SCHEMA[k].kind == "int" and SCHEMA[k].length is None}
-        normalised = {k: check_value(k, v, "override" if origin[k] == "override" else origin[k], lengths)
+        normalised = {k: check_value(k, v, "--set" if origin[k] == "override" else origin[k], lengths)
                       for k, v in vals.items()}
         _cross_checks(normalised, origin)
         return Params(normalised, self.units, sources, origin)
@@ -382,7 +404,27 @@ def _load_sections(path: Path, require: Iterable[str] | None = None) -> dict[str
                                  + (f" (and {len(missing) - 1} more: {missing[1:]})" if len(missing) > 1 else "")
                                  + f"; expected {SCHEMA[missing[0]].expectation()}. A section given in a file must "
                                    f"be complete")
+    _check_leaves({k: (where, leaf) for k, leaf in leaves.items()})
     return {k: (where, leaf) for k, leaf in leaves.items()}
+
+
+def _check_leaves(leaves: Mapping[str, tuple[str, dict]]) -> dict[str, Any]:
+    """Known keys, declared units and valid values; returns the normalised values."""
+    where_of = {k: w for k, (w, _) in leaves.items()}
+    raw = {k: leaf["value"] for k, (w, leaf) in leaves.items()}
+    for k in raw:
+        if k not in SCHEMA:
+            raise ParameterError(f"{where_of[k]}: unknown key '{k}' (value {raw[k]!r}); expected one of the keys "
+                                 f"documented in README 'Parameters'")
+        unit = leaves[k][1]["unit"]
+        if unit != SCHEMA[k].unit:
+            raise ParameterError(f"{where_of[k]}: key '{k}': unit {unit!r}; expected unit {SCHEMA[k].unit!r} "
+                                 f"(values are SI; convert the value)")
+    lengths = {k: check_value(k, raw[k], where_of[k]) for k in raw
+               if SCHEMA[k].kind == "int" and SCHEMA[k].length is None}
+    values = {k: check_value(k, v, where_of[k], lengths) for k, v in raw.items()}
+    _cross_checks(values, where_of)
+    return values
 
 
 def load_params(files: Iterable[str | Path] = (), overrides: Mapping[str, Any] | Iterable[str] = (),
@@ -403,20 +445,7 @@ def load_params(files: Iterable[str | Path] = (), overrides: Mapping[str, Any] |
     if not leaves:
         raise ParameterError("no parameter files given and defaults disabled; expected at least one file")
     where_of = {k: w for k, (w, _) in leaves.items()}
-    raw = {k: leaf["value"] for k, (w, leaf) in leaves.items()}
-    for k in raw:
-        if k not in SCHEMA:
-            raise ParameterError(f"{where_of[k]}: unknown key '{k}' (value {raw[k]!r}); expected one of the keys "
-                                 f"documented in README 'Parameters'")
-        unit = leaves[k][1]["unit"]
-        if unit != SCHEMA[k].unit:
-            raise ParameterError(f"{where_of[k]}: key '{k}': unit {unit!r}; expected unit {SCHEMA[k].unit!r} "
-                                 f"(values are SI; convert the value)")
-    lengths = {k: raw[k] for k in raw if SCHEMA[k].kind == "int" and SCHEMA[k].length is None}
-    for k in lengths:
-        lengths[k] = check_value(k, raw[k], where_of[k])
-    values = {k: check_value(k, v, where_of[k], lengths) for k, v in raw.items()}
-    _cross_checks(values, where_of)
+    values = _check_leaves(leaves)
     p = Params(values, {k: leaves[k][1]["unit"] for k in leaves}, {k: leaves[k][1]["source"] for k in leaves},
                where_of)
     if overrides:
@@ -459,6 +488,8 @@ def schema_markdown(params: Params | None = None) -> str:
             v = "[" + ", ".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v) + "]"
         elif isinstance(v, float):
             v = f"{v:g}"
-        src = p.sources.get(k, "").replace("|", "/")
-        rows.append(f"| `{k}` | {spec.unit} | {v} | {src} | {spec.doc.replace('|', '/')} |")
+        src = p.sources.get(k, "").replace("|", "/").replace("*", "\\*")
+        doc = spec.doc.replace("|", "/").replace("*", "\\*")
+        unit = spec.unit.replace("*", "\\*")
+        rows.append(f"| `{k}` | {unit} | {v} | {src} | {doc} |")
     return "\n".join(rows)

@@ -44,6 +44,8 @@ from .params import ParameterError, Params, default_params
 
 __all__ = ["EMSConstants", "VehicleModel", "build_vehicle", "controller_matrices"]
 
+MODEL_KINDS = ("3d", "2d", "single_loop")
+
 DOF_NAMES = ("y", "z", "roll", "pitch", "yaw")
 IY, IZ, IRX, IRY, IRZ = range(5)
 
@@ -534,18 +536,62 @@ def _build_2d(p: Params, m3: VehicleModel) -> VehicleModel:
                         kin2, nl2)
 
 
+# --------------------------------------------------------------------------- single loop
+def _build_single_loop(p: Params) -> VehicleModel:
+    """One levitation loop carrying its share of the vehicle on a rigid rail.
+
+    A point mass ``(m_c + n_b m_b) / n_loops`` hangs on the magnets of one loop
+    (``magnets_per_bogie / sensors_per_bogie`` of them) with the Eq. (23)-(28) loop.
+    It is the textbook check of the controller: open-loop unstable (negative EMS
+    stiffness), stable when closed with the Table 3 constants.
+    """
+    ems = EMSConstants.from_params(p)
+    nb, ns, nk = p["vehicle.n_bogies"], p["vehicle.sensors_per_bogie"], p["vehicle.magnets_per_bogie"]
+    m = (p["vehicle.cabin.mass"] + nb * p["vehicle.bogie.mass"]) / (nb * ns)
+    n_mag = nk / ns
+    A_s, L_s, cvec, k1 = controller_matrices(p)
+    R, L = p["vehicle.magnet.resistance"], ems.L_o
+    x = ca.SX.sym("x", 8)
+    u = ca.SX.sym("u", 4)
+    g = ca.SX.sym("loop_gain", 1)
+    z, zd, i, obs = x[0], x[1], x[2], x[3:]
+    zr, zrd, zrdd, v_ext = u[0], u[1], u[2], u[3]
+    gap, gapd = z - zr, zd - zrd
+    dF = ems.k_i * i - ems.k_em * gap
+    zdd = -n_mag * dF / m
+    acc = zdd - zrdd if p["controller.acceleration_signal"] == "gap" else zdd
+    v_ctrl = k1 * acc + ca.mtimes(ca.DM(cvec).T, obs)
+    v = g * v_ctrl + v_ext
+    idot = (ems.k_em / ems.k_i) * gapd - (R / L) * i + v / L
+    obs_dot = ca.mtimes(ca.DM(A_s), obs) + ca.DM(L_s[:, 0]) * acc + ca.DM(L_s[:, 1]) * gap
+    xdot = ca.vertcat(zd, zdd, idot, obs_dot)
+    y = ca.vertcat(gap, zdd - zrdd, i, v_ctrl, v, dF, zdd)
+    states = ("mass.z", "mass.z_dot", "loop1.current") + tuple(f"loop1.obs{k + 1}" for k in range(5))
+    inputs = ("loop1.rail_z", "loop1.rail_z_dot", "loop1.rail_z_ddot", "loop1.voltage")
+    outputs = ("loop1.gap", "loop1.gap_ddot", "loop1.current", "loop1.voltage_ctrl", "loop1.voltage",
+               "loop1.force_z", "mass.acc_z")
+    f = ca.Function("single_loop_dynamics", [x, u, g], [xdot], ["x", "u", "loop_gain"], ["xdot"])
+    h = ca.Function("single_loop_outputs", [x, u, g], [y], ["x", "u", "loop_gain"], ["y"])
+    kin = _Kinematics(*(np.zeros((0, 0)) for _ in range(8)))
+    groups = {"dof": ["mass.z"], "loops": ["loop1"], "sensors": ["loop1"], "magnets": ["loop1"],
+              "mass": np.array([m])}
+    return VehicleModel(p, "single_loop", f, h, _Layout(states, inputs, outputs, groups), ems, kin, 1)
+
+
 _CACHE: dict[str, VehicleModel] = {}
 
 
 def build_vehicle(params: Params | None = None, kind: str = "3d") -> VehicleModel:
     """Build (or fetch from the in-process cache) the locked vehicle model."""
     p = params or default_params()
-    if kind not in ("3d", "2d"):
-        raise ParameterError(f"model: value {kind!r}; expected '3d' or '2d'")
+    if kind not in ("3d", "2d", "single_loop"):
+        raise ParameterError(f"model: value {kind!r}; expected '3d', '2d' or 'single_loop'")
     key = _hash_params(p, kind)
     if key not in _CACHE:
         if kind == "3d":
             _CACHE[key] = _build_3d(p)
+        elif kind == "single_loop":
+            _CACHE[key] = _build_single_loop(p)
         else:
             _CACHE[key] = _build_2d(p, build_vehicle(p, "3d"))
     return _CACHE[key]

@@ -1,0 +1,646 @@
+"""Surface irregularity of the two reaction plates (Sec. 3.2, Eqs. 34a-34b, Table 5).
+
+Conventions
+-----------
+* ``Omega`` is the **circular** wavenumber in rad/m; a harmonic is ``cos(Omega x - theta)``.
+* PSDs are **one-sided** in Omega: the variance of a profile is ``integral_0^inf S(Omega) dOmega``.
+  With Table 5's A printed in m, Eq. (34a) is read as m^2/(rad/m).
+* Four channels, each an independent realisation:
+  ``vertical_left``, ``vertical_right`` (vertical rail profile z_r, **positive downward** like
+  z: a positive value moves the reaction plate down and closes the gap, PAPER-NOTES),
+  ``lateral_left``, ``lateral_right`` (lateral profile y_r, positive +y).
+  "left" is the reaction plate on the **+y side** (magnets with e_ky > 0), "right" the -y
+  side.  (These are labels tied to the sign of y; in a right-handed x-forward, z-down frame
+  the +y side is to the right of the direction of travel.)
+* x is the global track coordinate (the same x as :class:`maglev_ctrl.guideway.Layout`).
+
+Synthesis (Eq. 34b)
+-------------------
+``w(x) = sum_i a_i cos(Omega_i x - theta_i)``, ``a_i = sqrt(2 S(Omega_i) dOmega)``.  The
+wavenumbers are the integer multiples of dOmega inside the band,
+``Omega_i = m_i dOmega`` for ``Omega_min <= m_i dOmega <= Omega_max`` (a midpoint rule: harmonic i
+stands for [Omega_i - dOmega/2, Omega_i + dOmega/2]).  This choice makes every profile exactly
+periodic with period ``2 pi / dOmega`` (3141.6 m for dOmega = 0.002) and puts every harmonic on
+an FFT bin, which the fast evaluator uses.  Phases are drawn from
+``numpy.random.default_rng(seed).uniform(0, 2 pi, N)`` once per channel, in the channel order
+above.  Grades: ``good``/``normal``/``poor`` apply ``grade_factor.<grade>`` to the PSD
+(``grade_scales = 'psd'``, amplitude x sqrt(factor)) or to the amplitude
+(``grade_scales = 'amplitude'``); ``none`` gives zero profiles.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from .params import ParameterError, Params
+
+__all__ = [
+    "CHANNELS",
+    "GRADES",
+    "psd_eq34a",
+    "psd_fra_class",
+    "harmonic_wavenumbers",
+    "IrregularityProfile",
+    "MeasuredProfile",
+    "load_profile",
+]
+
+CHANNELS = ("vertical_left", "vertical_right", "lateral_left", "lateral_right")
+GRADES = ("none", "good", "normal", "poor")
+_CSV_MAGIC = "maglev_ctrl irregularity profile"
+
+
+def psd_eq34a(Omega: Any, A: float, Omega1: float, Omega2: float) -> np.ndarray:
+    """Eq. (34a): ``S(Omega) = A Omega2^2 / ((Omega^2 + Omega1^2)(Omega^2 + Omega2^2))``.
+
+    One-sided, per rad/m; with A in m (Table 5) the result is in m^2/(rad/m).  ``Omega``
+    in rad/m (scalar or array)."""
+    W = np.asarray(Omega, dtype=float)
+    return A * Omega2 ** 2 / ((W ** 2 + Omega1 ** 2) * (W ** 2 + Omega2 ** 2))
+
+
+# Classical FRA track spectra (US Federal Railroad Administration classes 1..6), as usually
+# quoted in the vehicle-dynamics literature (e.g. Garg & Dukkipati, "Dynamics of Railway
+# Vehicle Systems", 1984):  S_v = k A_v Omega_c^2 / (Omega^2 (Omega^2 + Omega_c^2)) for the
+# vertical profile and S_a = k A_a Omega_c^2 / (Omega^2 (Omega^2 + Omega_c^2)) for the
+# alignment, Omega_c = 0.8245 rad/m, k = 0.25, A in cm^2 rad/m (result cm^2/(rad/m)).
+# These constants are secondary-literature values: check them against the FRA report
+# before quantitative use.  They are NOT the spectrum of the paper (that is Eq. 34a).
+_FRA_OMEGA_C = 0.8245
+_FRA_K = 0.25
+_FRA_A_V = {1: 1.2107, 2: 1.0181, 3: 0.6816, 4: 0.5376, 5: 0.2095, 6: 0.0339}
+_FRA_A_A = {1: 3.3634, 2: 1.2107, 3: 0.4128, 4: 0.3027, 5: 0.0762, 6: 0.0339}
+
+
+def psd_fra_class(Omega: Any, track_class: int, kind: str = "vertical") -> np.ndarray:
+    """Classical FRA spectrum of track class 1..6 (a separate named spectrum, not Eq. 34a).
+
+    ``kind`` 'vertical' (profile) or 'lateral' (alignment).  One-sided, m^2/(rad/m), Omega in
+    rad/m (> 0; the spectrum diverges as 1/Omega^2 at 0).  See the constants' note above."""
+    if track_class not in _FRA_A_V:
+        raise ParameterError(f"psd_fra_class: track class {track_class!r} is unknown; expected 1..6")
+    if kind not in ("vertical", "lateral"):
+        raise ParameterError(f"psd_fra_class: kind {kind!r} is unknown; expected 'vertical' or 'lateral'")
+    A = (_FRA_A_V if kind == "vertical" else _FRA_A_A)[track_class] * 1e-4  # cm^2 -> m^2
+    W = np.asarray(Omega, dtype=float)
+    return _FRA_K * A * _FRA_OMEGA_C ** 2 / (W ** 2 * (W ** 2 + _FRA_OMEGA_C ** 2))
+
+
+def harmonic_wavenumbers(delta_Omega: float, Omega_min: float, Omega_max: float) -> np.ndarray:
+    """Integer multipliers m_i with ``Omega_min <= m_i dOmega <= Omega_max`` (so
+    ``Omega_i = m_i * delta_Omega``); a relative tolerance of 1e-9 on the band edges."""
+    for name, v in (("delta_Omega", delta_Omega), ("Omega_min", Omega_min), ("Omega_max", Omega_max)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ParameterError(f"irregularity: '{name}' = {v!r}; expected a positive wavenumber in rad/m")
+    if Omega_min >= Omega_max:
+        raise ParameterError(f"irregularity: 'Omega_min' = {Omega_min!r} is not below 'Omega_max' = "
+                             f"{Omega_max!r}; expected Omega_min < Omega_max")
+    lo = math.ceil(Omega_min / delta_Omega - 1e-9)
+    hi = math.floor(Omega_max / delta_Omega + 1e-9)
+    if hi < lo:
+        raise ParameterError(f"irregularity: no multiple of delta_Omega = {delta_Omega!r} lies in "
+                             f"[{Omega_min!r}, {Omega_max!r}]; expected a band wider than delta_Omega")
+    return np.arange(max(lo, 1), hi + 1, dtype=np.int64)
+
+
+def _check_channel(channel: str) -> str:
+    if channel not in CHANNELS:
+        raise ParameterError(f"irregularity channel {channel!r} is unknown; expected one of {CHANNELS}")
+    return channel
+
+
+def _check_order(order: Any) -> int:
+    if isinstance(order, bool) or order not in (0, 1, 2):
+        raise ParameterError(f"derivative order {order!r}; expected 0, 1 or 2")
+    return int(order)
+
+
+class _ProfileBase:
+    """Shared output helpers: sampling, PSD estimate, plot."""
+
+    metadata: dict
+
+    def evaluate(self, channel: str, x: Any, order: int = 0) -> np.ndarray:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def target_psd(self, channel: str, Omega: Any) -> np.ndarray | None:
+        """The PSD the profile was synthesised from (None for measured data)."""
+        return None
+
+    def sample(self, length: float, dx: float, x0: float = 0.0) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """Values of all channels on ``x = x0 + dx * arange(n)``, n = round(length/dx) + 1."""
+        if not (dx > 0 and length > 0):
+            raise ParameterError(f"sample: length {length!r} and dx {dx!r}; expected both > 0 in m")
+        x = x0 + dx * np.arange(int(round(length / dx)) + 1)
+        return x, {ch: self.evaluate(ch, x) for ch in CHANNELS}
+
+    def estimate_psd(self, channel: str, length: float = 1000.0, dx: float = 0.25, x0: float = 0.0,
+                     segment_length: float | None = None, overlap: float = 0.5
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """Welch estimate of the one-sided PSD per rad/m of the stretch ``[x0, x0 + length)``.
+
+        Samples at ``dx`` (the fast evaluator for synthetic profiles), runs
+        ``scipy.signal.welch`` (Hann window, segments of ``segment_length`` m, default
+        ``length / 40``, ``overlap`` fraction, linear detrend per segment), and converts from
+        cycles/m to rad/m: ``Omega = 2 pi f``, ``S_Omega = S_f / (2 pi)``.  Returns
+        ``(Omega, S)`` without the zero bin.  For the steep Eq. (34a) spectrum the lowest ~5
+        bins carry a resolution bias (the window spreads the Omega^-4 slope); each bin has a
+        statistical scatter of about 0.09 in ln S for a 1000 m stretch."""
+        from scipy.signal import welch
+
+        _check_channel(channel)
+        n = int(round(length / dx))
+        if n < 16:
+            raise ParameterError(f"estimate_psd: length {length!r} / dx {dx!r} gives {n} samples; expected >= 16")
+        if not 0 <= overlap < 1:
+            raise ParameterError(f"estimate_psd: overlap {overlap!r}; expected a fraction in [0, 1)")
+        x = x0 + dx * np.arange(n)
+        y = self._evaluate_for_sampling(channel, x)
+        seg = length / 40 if segment_length is None else segment_length
+        nper = min(max(int(round(seg / dx)), 8), n)
+        f, S = welch(y, fs=1.0 / dx, window="hann", nperseg=nper, noverlap=int(overlap * nper), detrend="linear",
+                     scaling="density")
+        return 2 * np.pi * f[1:], S[1:] / (2 * np.pi)
+
+    def _evaluate_for_sampling(self, channel: str, x: np.ndarray) -> np.ndarray:
+        return self.evaluate(channel, x)
+
+    def plot(self, length: float = 300.0, dx: float = 0.1, psd_length: float = 1000.0, psd_dx: float = 0.25):
+        """A matplotlib Figure: the four profiles over ``[0, length]`` (mm) and, below, their
+        Welch PSD estimates over ``psd_length`` against the target spectrum (if known)."""
+        from matplotlib.figure import Figure
+
+        fig = Figure(figsize=(11, 7), layout="constrained")
+        axs = fig.subplots(2, 2)
+        x, vals = self.sample(length, dx)
+        for col, fam in enumerate(("vertical", "lateral")):
+            ax = axs[0, col]
+            for side in ("left", "right"):
+                ch = f"{fam}_{side}"
+                ax.plot(x, 1e3 * vals[ch], lw=0.8, label=ch)
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel(("z_r, down +" if fam == "vertical" else "y_r") + " (mm)")
+            ax.set_title(f"{fam} irregularity")
+            ax.legend(fontsize=8)
+            ax = axs[1, col]
+            for side in ("left", "right"):
+                ch = f"{fam}_{side}"
+                W, S = self.estimate_psd(ch, psd_length, psd_dx)
+                ax.loglog(W, S, lw=0.8, label=f"{ch} (Welch)")
+            tgt = self.target_psd(f"{fam}_left", W)
+            if tgt is not None:
+                ax.loglog(W, tgt, "k--", lw=1.2, label="target (Eq. 34a)")
+            ax.set_xlabel("Omega (rad/m)")
+            ax.set_ylabel("S (m^2/(rad/m))")
+            ax.legend(fontsize=8)
+        return fig
+
+    def to_csv(self, path: str | Path, length: float | None = None, dx: float | None = None) -> Path:
+        """Write ``x, vertical_left, vertical_right, lateral_left, lateral_right`` (m) with the
+        metadata as ``# key = value`` header lines; values with 17 significant digits so
+        that reading back gives the same floats."""
+        x, vals = self._csv_samples(length, dx)
+        path = Path(path)
+        meta = dict(self.metadata)
+        with open(path, "w", newline="") as fh:
+            fh.write(f"# {_CSV_MAGIC}\n")
+            for k, v in meta.items():
+                fh.write(f"# {k} = {json.dumps(v)}\n")
+            fh.write(",".join(("x",) + CHANNELS) + "\n")
+            cols = np.column_stack([x] + [vals[ch] for ch in CHANNELS])
+            for row in cols:
+                fh.write(",".join(repr(float(v)) for v in row) + "\n")
+        return path
+
+    def _csv_samples(self, length: float | None, dx: float | None) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        if length is None or dx is None:
+            raise ParameterError("to_csv: length and dx are required for a synthetic profile; expected the "
+                                 "stretch to sample (m)")
+        return self.sample(length, dx)
+
+
+class IrregularityProfile(_ProfileBase):
+    """A synthetic irregularity realisation (Eq. 34b) for the four channels.
+
+    Build it with :meth:`synthesize` (from the parameter set) or :meth:`from_npz`.  Attributes:
+    ``multipliers`` (int m_i), ``delta_Omega``, ``wavenumbers`` (Omega_i), ``amplitudes`` and
+    ``phases`` (dicts channel -> array), ``metadata`` (grade, seed, band, PSD constants).
+    """
+
+    def __init__(self, multipliers: Any, delta_Omega: float, amplitudes: Mapping[str, Any],
+                 phases: Mapping[str, Any], metadata: Mapping[str, Any] | None = None,
+                 fast_points: int | None = None):
+        m = np.asarray(multipliers, dtype=np.int64).ravel()
+        if m.size and (np.any(m < 1) or np.any(np.diff(m) <= 0)):
+            raise ParameterError("IrregularityProfile: multipliers are not strictly increasing positive integers; "
+                                 "expected Omega_i = m_i * delta_Omega")
+        self.multipliers = m
+        self.delta_Omega = float(delta_Omega)
+        self.wavenumbers = m * self.delta_Omega
+        self.period = 2 * np.pi / self.delta_Omega
+        self.amplitudes: dict[str, np.ndarray] = {}
+        self.phases: dict[str, np.ndarray] = {}
+        for ch in CHANNELS:
+            if ch not in amplitudes or ch not in phases:
+                raise ParameterError(f"IrregularityProfile: channel '{ch}' is missing; expected all of {CHANNELS}")
+            a = np.asarray(amplitudes[ch], dtype=float).ravel()
+            th = np.asarray(phases[ch], dtype=float).ravel()
+            if a.shape != m.shape or th.shape != m.shape:
+                raise ParameterError(f"IrregularityProfile: channel '{ch}' has {a.size} amplitudes and {th.size} "
+                                     f"phases; expected {m.size} (one per harmonic)")
+            a.setflags(write=False)
+            th.setflags(write=False)
+            self.amplitudes[ch], self.phases[ch] = a, th
+        self.metadata = dict(metadata or {})
+        self._fast_points = fast_points
+        self._grids: dict[str, np.ndarray] = {}
+
+    # ------------------------------------------------------------ construction
+    @classmethod
+    def synthesize(cls, p: Params | Mapping[str, Any], grade: str = "normal", seed: int = 0) -> "IrregularityProfile":
+        """Synthesise the four channels by Eq. (34b) with the PSD of Eq. (34a) (Table 5).
+
+        ``p``: a :class:`Params` (its ``irregularity`` section is used) or that section as a
+        mapping.  ``grade`` one of ``none``, ``good``, ``normal``, ``poor``; ``seed`` a
+        non-negative integer for ``numpy.random.default_rng``."""
+        sec = p.section("irregularity") if isinstance(p, Params) else dict(p)
+        if grade not in GRADES:
+            raise ParameterError(f"irregularity grade {grade!r} is unknown; expected one of {GRADES}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+            raise ParameterError(f"irregularity seed {seed!r}; expected a non-negative integer")
+        try:
+            dW, Wmin, Wmax = sec["delta_Omega"], sec["Omega_min"], sec["Omega_max"]
+            psd = {fam: (sec[f"{fam}.A"], sec[f"{fam}.Omega1"], sec[f"{fam}.Omega2"])
+                   for fam in ("vertical", "lateral")}
+            scales = sec["grade_scales"]
+            factor = 0.0 if grade == "none" else sec[f"grade_factor.{grade}"]
+        except KeyError as exc:
+            raise ParameterError(f"irregularity: parameter 'irregularity.{exc.args[0]}' is missing; expected it "
+                                 f"in the irregularity section") from None
+        if scales not in ("psd", "amplitude"):
+            raise ParameterError(f"irregularity: 'grade_scales' = {scales!r}; expected 'psd' or 'amplitude'")
+        meta = {"grade": grade, "seed": int(seed), "delta_Omega": dW, "Omega_min": Wmin, "Omega_max": Wmax,
+                "grade_scales": scales, "grade_factor": factor,
+                "psd": {fam: {"A": v[0], "Omega1": v[1], "Omega2": v[2]} for fam, v in psd.items()},
+                "spectrum": "eq34a"}
+        if grade == "none":
+            empty = {ch: np.zeros(0) for ch in CHANNELS}
+            return cls(np.zeros(0, dtype=np.int64), dW, empty, empty, meta)
+        m = harmonic_wavenumbers(dW, Wmin, Wmax)
+        W = m * dW
+        amp_scale = math.sqrt(factor) if scales == "psd" else factor
+        rng = np.random.default_rng(int(seed))
+        amps, phases = {}, {}
+        for ch in CHANNELS:
+            fam = ch.split("_")[0]
+            amps[ch] = amp_scale * np.sqrt(2.0 * psd_eq34a(W, *psd[fam]) * dW)
+            phases[ch] = rng.uniform(0.0, 2 * np.pi, W.size)
+        return cls(m, dW, amps, phases, meta)
+
+    @classmethod
+    def zero(cls, delta_Omega: float = 0.002) -> "IrregularityProfile":
+        """A profile that is identically zero (grade 'none')."""
+        empty = {ch: np.zeros(0) for ch in CHANNELS}
+        return cls(np.zeros(0, dtype=np.int64), delta_Omega, empty, empty, {"grade": "none"})
+
+    @property
+    def n_harmonics(self) -> int:
+        return int(self.multipliers.size)
+
+    def target_psd(self, channel: str, Omega: Any) -> np.ndarray | None:
+        """Eq. (34a) times the grade factor (as PSD) for the channel's family."""
+        fam = _check_channel(channel).split("_")[0]
+        psd = self.metadata.get("psd")
+        if not psd:
+            return None
+        f = self.metadata.get("grade_factor", 1.0)
+        f = f if self.metadata.get("grade_scales", "psd") == "psd" else f ** 2
+        c = psd[fam]
+        return f * psd_eq34a(Omega, c["A"], c["Omega1"], c["Omega2"])
+
+    def _evaluate_for_sampling(self, channel: str, x: np.ndarray) -> np.ndarray:
+        return self.evaluate(channel, x, method="fast")
+
+    def variance(self, channel: str) -> float:
+        """sum a_i^2 / 2: the exact mean square over one period 2 pi / dOmega."""
+        return float(0.5 * np.sum(self.amplitudes[_check_channel(channel)] ** 2))
+
+    # ------------------------------------------------------------ evaluation
+    def evaluate(self, channel: str, x: Any, order: int = 0, method: str = "exact") -> np.ndarray:
+        """Profile value (order 0) or its first/second derivative d^r w / dx^r at global x (m).
+
+        ``method='exact'``: the analytic harmonic sum of Eq. (34b) (chunked; memory bounded
+        by about 100 MB).  ``method='fast'``: quintic Hermite interpolation of FFT-computed
+        grid values (see :meth:`fast_grid`); relative error about 1e-9 for the default band.
+        Returns an array of the shape of ``x``."""
+        _check_channel(channel)
+        order = _check_order(order)
+        if method == "fast":
+            return self._evaluate_fast(channel, x, order)
+        if method != "exact":
+            raise ParameterError(f"evaluate: method {method!r}; expected 'exact' or 'fast'")
+        return self._evaluate_exact(channel, x, order)
+
+    def _evaluate_exact(self, channel: str, x: Any, order: int) -> np.ndarray:
+        xa = np.asarray(x, dtype=float)
+        flat = np.mod(xa.ravel(), self.period)  # exact periodicity of integer multiples of dOmega
+        out = np.zeros(flat.size)
+        if self.n_harmonics == 0 or flat.size == 0:
+            return out.reshape(xa.shape)
+        W = self.wavenumbers
+        a = self.amplitudes[channel] * W ** order
+        th = self.phases[channel]
+        # Re[(i)^r exp(i(W x - th))] = cos(W x - th + r pi/2)
+        shift = order * np.pi / 2
+        ca, sa = a * np.cos(th - shift), a * np.sin(th - shift)
+        chunk = max(1, int(2_000_000 // W.size))  # 16 MB per (chunk x N) array
+        for i in range(0, flat.size, chunk):
+            arg = np.multiply.outer(flat[i:i + chunk], W)
+            # cos(Wx - th') = cos(Wx) cos(th') + sin(Wx) sin(th')
+            out[i:i + chunk] = np.cos(arg) @ ca + np.sin(arg) @ sa
+        return out.reshape(xa.shape)
+
+    def fast_grid(self) -> tuple[int, float]:
+        """(M, h) of the fast evaluator: M a power of two with ``M > 2 max(m_i)`` and
+        ``Omega_max h <= 0.25`` (h = 2 pi / (dOmega M)); harmonics fall on FFT bins m_i."""
+        if self._fast_points is not None:
+            M = int(self._fast_points)
+            if M & (M - 1) or (self.n_harmonics and M <= 2 * int(self.multipliers[-1])):
+                raise ParameterError(f"fast_points {M} is not a power of two above 2*max(m_i); expected e.g. "
+                                     f"{2 ** math.ceil(math.log2(2 * int(self.multipliers[-1]) + 1))}")
+        else:
+            mmax = int(self.multipliers[-1]) if self.n_harmonics else 1
+            need = max(2 * mmax + 1, math.ceil(2 * np.pi * mmax / 0.25), 16)
+            M = 2 ** math.ceil(math.log2(need))
+        return M, self.period / M
+
+    def _grid(self, channel: str) -> np.ndarray:
+        """(5, M) values of d^r w/dx^r, r = 0..4, at x_j = j h by inverse FFT."""
+        g = self._grids.get(channel)
+        if g is None:
+            M, _ = self.fast_grid()
+            g = np.zeros((5, M))
+            if self.n_harmonics:
+                base = self.amplitudes[channel] * np.exp(-1j * self.phases[channel])
+                iW = 1j * self.wavenumbers
+                for r in range(5):
+                    C = np.zeros(M, dtype=complex)
+                    C[self.multipliers] = base * iW ** r
+                    g[r] = (np.fft.ifft(C) * M).real
+            g.setflags(write=False)
+            self._grids[channel] = g
+        return g
+
+    def _evaluate_fast(self, channel: str, x: Any, order: int) -> np.ndarray:
+        xa = np.asarray(x, dtype=float)
+        if self.n_harmonics == 0:
+            return np.zeros(xa.shape)
+        g = self._grid(channel)
+        M, h = self.fast_grid()
+        u = np.mod(xa.ravel(), self.period) / h
+        j = np.floor(u).astype(np.int64)
+        t = u - j
+        j %= M
+        j1 = (j + 1) % M
+        f0, d0, s0 = g[order, j], g[order + 1, j], g[order + 2, j]
+        f1, d1, s1 = g[order, j1], g[order + 1, j1], g[order + 2, j1]
+        t2 = t * t
+        t3 = t2 * t
+        t4 = t3 * t
+        t5 = t4 * t
+        H0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
+        H1 = t - 6 * t3 + 8 * t4 - 3 * t5
+        H2 = 0.5 * t2 - 1.5 * t3 + 1.5 * t4 - 0.5 * t5
+        H3 = 10 * t3 - 15 * t4 + 6 * t5
+        H4 = -4 * t3 + 7 * t4 - 3 * t5
+        H5 = 0.5 * t3 - t4 + 0.5 * t5
+        val = H0 * f0 + H3 * f1 + h * (H1 * d0 + H4 * d1) + h * h * (H2 * s0 + H5 * s1)
+        return val.reshape(xa.shape)
+
+    # ------------------------------------------------------------ files
+    def to_npz(self, path: str | Path) -> Path:
+        """Save harmonics (multipliers, dOmega, amplitudes, phases) and metadata; reading it
+        back with :meth:`from_npz` reproduces :meth:`evaluate` bit for bit."""
+        path = Path(path)
+        arrays = {"kind": np.array("synthetic"), "multipliers": self.multipliers,
+                  "delta_Omega": np.array(self.delta_Omega), "metadata": np.array(json.dumps(self.metadata))}
+        for ch in CHANNELS:
+            arrays[f"amplitude_{ch}"] = self.amplitudes[ch]
+            arrays[f"phase_{ch}"] = self.phases[ch]
+        with open(path, "wb") as fh:
+            np.savez(fh, **arrays)
+        return path
+
+    @classmethod
+    def from_npz(cls, path: str | Path) -> "IrregularityProfile":
+        path = Path(path)
+        with _open_npz(path) as z:
+            kind = str(z["kind"]) if "kind" in z else "?"
+            if kind != "synthetic":
+                raise ParameterError(f"{path}: field 'kind' is {kind!r}; expected 'synthetic' (use load_profile "
+                                     f"for measured profiles)")
+            for name in ["multipliers", "delta_Omega", "metadata"] + [f"{w}_{ch}" for ch in CHANNELS
+                                                                       for w in ("amplitude", "phase")]:
+                if name not in z:
+                    raise ParameterError(f"{path}: field '{name}' is missing; expected a file written by "
+                                         f"IrregularityProfile.to_npz")
+            return cls(z["multipliers"], float(z["delta_Omega"]),
+                       {ch: z[f"amplitude_{ch}"] for ch in CHANNELS}, {ch: z[f"phase_{ch}"] for ch in CHANNELS},
+                       json.loads(str(z["metadata"])))
+
+
+def _open_npz(path: Path):
+    try:
+        return np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: file not found; expected an .npz profile file") from None
+    except (ValueError, OSError) as exc:
+        raise ParameterError(f"{path}: not a readable .npz file ({exc})") from None
+
+
+class MeasuredProfile(_ProfileBase):
+    """An irregularity given as samples (e.g. a measured track), with the same
+    :meth:`evaluate` interface as :class:`IrregularityProfile`.
+
+    ``x`` strictly increasing sample positions (m, global track x); ``channels`` maps each of
+    :data:`CHANNELS` to the sampled values (m).  Interpolation: ``kind='quintic'`` (default, a
+    C^4 interpolating B-spline of degree 5, ``scipy.interpolate.make_interp_spline``) or
+    ``'cubic'`` (``scipy.interpolate.CubicSpline``, not-a-knot; its second derivative is only
+    piecewise linear).  Outside ``[x[0], x[-1]]``: ``outside='error'`` (default) raises,
+    ``'zero'`` returns 0 (for every order).  ``source`` names the origin in error messages.
+    """
+
+    def __init__(self, x: Any, channels: Mapping[str, Any], source: str = "<arrays>", kind: str = "quintic",
+                 outside: str = "error", metadata: Mapping[str, Any] | None = None):
+        from scipy.interpolate import CubicSpline, make_interp_spline
+
+        if kind not in ("quintic", "cubic"):
+            raise ParameterError(f"{source}: interpolation kind {kind!r}; expected 'quintic' or 'cubic'")
+        if outside not in ("error", "zero"):
+            raise ParameterError(f"{source}: outside = {outside!r}; expected 'error' or 'zero'")
+        x = _check_column(source, "x", x)
+        need = 6 if kind == "quintic" else 4
+        if x.size < need:
+            raise ParameterError(f"{source}: column 'x' has {x.size} samples; expected at least {need} for a "
+                                 f"{kind} spline")
+        bad = np.nonzero(np.diff(x) <= 0)[0]
+        if bad.size:
+            i = int(bad[0])
+            raise ParameterError(f"{source}: column 'x' is not strictly increasing at sample {i + 1} "
+                                 f"(x = {x[i]!r} then {x[i + 1]!r}); expected increasing positions")
+        missing = [ch for ch in CHANNELS if ch not in channels]
+        extra = [k for k in channels if k not in CHANNELS]
+        if missing or extra:
+            raise ParameterError(f"{source}: wrong columns (missing {missing}, unexpected {extra}); expected "
+                                 f"exactly x and {list(CHANNELS)}")
+        self.x = x
+        self.x.setflags(write=False)
+        self.values: dict[str, np.ndarray] = {}
+        self._splines = {}
+        for ch in CHANNELS:
+            y = _check_column(source, ch, channels[ch])
+            if y.shape != x.shape:
+                raise ParameterError(f"{source}: column '{ch}' has {y.size} samples; expected {x.size} (as 'x')")
+            y.setflags(write=False)
+            self.values[ch] = y
+            self._splines[ch] = make_interp_spline(x, y, k=5) if kind == "quintic" else CubicSpline(x, y)
+        self.source, self.kind, self.outside = source, kind, outside
+        self.metadata = dict(metadata or {})
+
+    def evaluate(self, channel: str, x: Any, order: int = 0) -> np.ndarray:
+        """Interpolated value or first/second derivative at global x (m)."""
+        _check_channel(channel)
+        order = _check_order(order)
+        xa = np.asarray(x, dtype=float)
+        out_of = (xa < self.x[0]) | (xa > self.x[-1])
+        if np.any(out_of) and self.outside == "error":
+            bad = xa[out_of].ravel()
+            raise ParameterError(f"{self.source}: position x = {bad[0]!r} (and {bad.size - 1} more) outside the "
+                                 f"measured range [{self.x[0]!r}, {self.x[-1]!r}]; expected positions inside it "
+                                 f"(or outside='zero')")
+        y = np.asarray(self._splines[channel](xa, order), dtype=float)
+        return np.where(out_of, 0.0, y)
+
+    def _csv_samples(self, length, dx):
+        if length is None and dx is None:
+            return self.x, self.values
+        return self.sample(length, dx, float(self.x[0]))
+
+    @classmethod
+    def from_csv(cls, path: str | Path, kind: str = "quintic", outside: str = "error") -> "MeasuredProfile":
+        """Read a CSV with a header row ``x,vertical_left,vertical_right,lateral_left,lateral_right``
+        (any column order), optional ``# key = value`` metadata lines before it, values in m."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except FileNotFoundError:
+            raise ParameterError(f"{path}: file not found; expected a CSV irregularity profile") from None
+        meta: dict[str, Any] = {}
+        lines = text.splitlines()
+        body_start = None
+        for i, line in enumerate(lines):
+            s = line.strip()
+            if not s:
+                continue
+            if s.startswith("#"):
+                s = s[1:].strip()
+                if "=" in s:
+                    k, v = s.split("=", 1)
+                    try:
+                        meta[k.strip()] = json.loads(v.strip())
+                    except json.JSONDecodeError:
+                        meta[k.strip()] = v.strip()
+                continue
+            body_start = i
+            break
+        if body_start is None:
+            raise ParameterError(f"{path}: no header row; expected a row 'x,{','.join(CHANNELS)}'")
+        rows = list(csv.reader(lines[body_start:]))
+        header = [h.strip() for h in rows[0]]
+        dup = sorted({h for h in header if header.count(h) > 1})
+        if dup:
+            raise ParameterError(f"{path}: column {dup[0]!r} appears more than once; expected each column once")
+        missing = [c for c in ("x",) + CHANNELS if c not in header]
+        extra = [c for c in header if c not in ("x",) + CHANNELS]
+        if missing or extra:
+            raise ParameterError(f"{path}: wrong columns: missing {missing}, unexpected {extra}; expected exactly "
+                                 f"x and {list(CHANNELS)}")
+        data = {c: [] for c in header}
+        for r, row in enumerate(rows[1:], start=body_start + 2):
+            if not row or all(not c.strip() for c in row):
+                continue
+            if len(row) != len(header):
+                raise ParameterError(f"{path}: line {r} has {len(row)} fields; expected {len(header)} "
+                                     f"({','.join(header)})")
+            for c, v in zip(header, row):
+                try:
+                    data[c].append(float(v))
+                except ValueError:
+                    raise ParameterError(f"{path}: column '{c}', line {r}: value {v.strip()!r} is not a number; "
+                                         f"expected a real number in m") from None
+        cols = {c: np.array(v) for c, v in data.items()}
+        for c in header:
+            nonfinite = np.nonzero(~np.isfinite(cols[c]))[0]
+            if nonfinite.size:
+                raise ParameterError(f"{path}: column '{c}': value {cols[c][nonfinite[0]]!r} at data row "
+                                     f"{int(nonfinite[0]) + 1} is not finite; expected finite numbers "
+                                     f"(fill gaps before loading)")
+        return cls(cols["x"], {ch: cols[ch] for ch in CHANNELS}, source=str(path), kind=kind, outside=outside,
+                   metadata=meta)
+
+    def to_npz(self, path: str | Path) -> Path:
+        path = Path(path)
+        arrays = {"kind": np.array("measured"), "x": self.x, "metadata": np.array(json.dumps(self.metadata)),
+                  "interpolation": np.array(self.kind)}
+        arrays.update({ch: self.values[ch] for ch in CHANNELS})
+        with open(path, "wb") as fh:
+            np.savez(fh, **arrays)
+        return path
+
+    @classmethod
+    def from_npz(cls, path: str | Path, outside: str = "error") -> "MeasuredProfile":
+        path = Path(path)
+        with _open_npz(path) as z:
+            kind = str(z["kind"]) if "kind" in z else "?"
+            if kind != "measured":
+                raise ParameterError(f"{path}: field 'kind' is {kind!r}; expected 'measured'")
+            for name in ("x",) + CHANNELS:
+                if name not in z:
+                    raise ParameterError(f"{path}: field '{name}' is missing; expected x and {list(CHANNELS)}")
+            return cls(z["x"], {ch: z[ch] for ch in CHANNELS}, source=str(path), kind=str(z["interpolation"]),
+                       outside=outside, metadata=json.loads(str(z["metadata"])))
+
+
+def _check_column(source: str, name: str, values: Any) -> np.ndarray:
+    try:
+        arr = np.array(values, dtype=float).ravel()
+    except (TypeError, ValueError):
+        raise ParameterError(f"{source}: column '{name}' is not numeric; expected real numbers in m") from None
+    bad = np.nonzero(~np.isfinite(arr))[0]
+    if bad.size:
+        raise ParameterError(f"{source}: column '{name}': value {arr[bad[0]]!r} at sample {int(bad[0]) + 1} is not "
+                             f"finite (NaN or inf); expected finite numbers")
+    return arr
+
+
+def load_profile(path: str | Path, **kw: Any) -> IrregularityProfile | MeasuredProfile:
+    """Read a profile file: ``.npz`` (synthetic or measured, by its 'kind' field) or ``.csv``
+    (a :class:`MeasuredProfile`)."""
+    path = Path(path)
+    if path.suffix.lower() == ".csv":
+        return MeasuredProfile.from_csv(path, **kw)
+    if path.suffix.lower() == ".npz":
+        with _open_npz(path) as z:
+            kind = str(z["kind"]) if "kind" in z else "?"
+        if kind == "synthetic":
+            return IrregularityProfile.from_npz(path)
+        if kind == "measured":
+            return MeasuredProfile.from_npz(path, **kw)
+        raise ParameterError(f"{path}: field 'kind' is {kind!r}; expected 'synthetic' or 'measured'")
+    raise ParameterError(f"{path}: unknown extension {path.suffix!r}; expected .npz or .csv")

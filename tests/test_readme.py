@@ -1,0 +1,70 @@
+"""The README stays true: its parameter table is the generated one, the Quick start is two
+single-line commands, and every parameter key is documented."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+from maglev_ctrl.params import SCHEMA, schema_markdown
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+START, END = "<!-- params-table:start -->", "<!-- params-table:end -->"
+REGENERATE = (
+    "python -c \"import pathlib, maglev_ctrl.params as m; p = pathlib.Path('README.md'); t = p.read_text(); "
+    "a, b = '<!-- params-table:start -->', '<!-- params-table:end -->'; "
+    "p.write_text(t[:t.index(a) + len(a)] + '\\n' + m.schema_markdown() + '\\n' + t[t.index(b):])\""
+)
+
+
+@pytest.fixture(scope="module")
+def text() -> str:
+    return README.read_text(encoding="utf-8")
+
+
+def section(text: str, title: str) -> str:
+    """The body of the level-2 section ``## title`` (up to the next level-2 heading)."""
+    m = re.search(rf"^## {re.escape(title)}[ \t]*\n(.*?)(?=^## |\Z)", text, flags=re.M | re.S)
+    assert m, f"README has no '## {title}' section"
+    return m.group(1)
+
+
+def fenced_blocks(body: str) -> list[list[str]]:
+    return [block.splitlines() for block in re.findall(r"^```[^\n]*\n(.*?)^```[ \t]*$", body, flags=re.M | re.S)]
+
+
+def test_params_table_is_the_generated_one(text):
+    lines = text.splitlines()
+    assert lines.count(START) == 1 and lines.count(END) == 1, f"README needs one {START} and one {END} line"
+    # the regeneration command replaces what follows the first marker, so the marker lines must come first
+    assert text.index(START) == text.index("\n" + START + "\n") + 1, f"{START} must first appear as its own line"
+    assert text.index(END) == text.index("\n" + END + "\n") + 1, f"{END} must first appear as its own line"
+    inside = text[text.index(START) + len(START):text.index(END)]
+    assert inside == "\n" + schema_markdown() + "\n", (
+        "the README parameter table is out of date; regenerate it from the repository root with:\n" + REGENERATE)
+
+
+def test_quick_start_is_two_single_line_commands(text):
+    body = section(text, "Quick start")
+    blocks = fenced_blocks(body)
+    assert len(blocks) == 1, f"Quick start must hold exactly one fenced block, found {len(blocks)}"
+    lines = [ln for ln in blocks[0] if ln.strip()]
+    assert len(lines) == 2, f"Quick start must hold exactly two command lines, found {lines}"
+    for ln in lines:
+        assert not ln.rstrip().endswith("\\"), f"each command must be a single line: {ln!r}"
+        assert not ln.lstrip().startswith(("#", "$")), f"a command line, without prompt or comment: {ln!r}"
+        assert ln.startswith("python3 -m venv .venv && .venv/bin/pip install "), ln
+    # .ci/run runs the parts of the second command; keep them in step
+    assert '.venv/bin/pip install ".[test]"' in lines[1], lines[1]
+    assert lines[1].rstrip().endswith(".venv/bin/python -m pytest -q"), lines[1]
+
+
+def test_every_schema_key_is_documented(text):
+    missing = [k for k in SCHEMA if f"`{k}`" not in text]
+    assert not missing, f"README does not mention {missing}"
+
+
+def test_regeneration_command_in_readme_matches_the_test(text):
+    assert REGENERATE in text, "the README's regeneration one-liner differs from the one this test prints"
