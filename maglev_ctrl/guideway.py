@@ -17,7 +17,11 @@ Conventions
       omega_yn = (n pi)^2 sqrt(E I_z / (rho A L^4)),  phi_yn = sqrt(2/(rho A L)) sin(n pi xi/L)
       omega_tn =  n pi    sqrt(G J / (rho I_p L^2)),  phi_tn = sqrt(2/(rho I_p L)) sin(n pi xi/L)
 
-  with ``xi`` the local coordinate on the span (0 at its first support).  With these shapes
+  with ``xi`` the local coordinate on the span (0 at its first support).  (Eq. 29c prints
+  ``+GJ theta''``; the torsion bar equation is ``rho I_p theta.. + c theta. - GJ theta'' = m_x``,
+  which is what Eq. 30c's frequency belongs to.)  Table 4's data give f_z1 = 5.154 Hz and
+  f_y1 = 3.945 Hz where the paper prints 5.13 and 3.94 (f_t1 = 37.10 Hz matches 37.1).
+  With these shapes
   the modal equations are those of Eq. (33):
   ``q_n'' + 2 zeta_n omega_n q_n' + omega_n^2 q_n = sum_k F_k phi_n(x_k)``.
 * Bending moments follow ``M = -EI w''``: with z downward a sagging girder (w > 0 at
@@ -131,9 +135,13 @@ class GirderProperties:
     def from_params(cls, p: Params | Mapping[str, Any], **overrides: Any) -> "GirderProperties":
         """Build from the ``guideway`` section of a parameter set (``p`` a :class:`Params`, or
         the section mapping itself), then replace fields by ``overrides`` (field names, e.g.
-        ``length=30.26, elastic_modulus=6.44e10`` for Table 6)."""
+        ``length=30.26, elastic_modulus=6.44e10`` for Table 6; the parameter key
+        ``span_length`` is accepted for ``length``).  ``guideway.torsion_coupling`` is a
+        coupling option, not a girder property, and is not read here."""
         sec = p.section("guideway") if isinstance(p, Params) else dict(p)
         names = [f.name for f in fields(cls)]
+        alias = {v: k for k, v in _PARAM_KEY.items()}
+        overrides = {alias.get(k, k): v for k, v in overrides.items()}
         for k in overrides:
             if k not in names:
                 raise ParameterError(f"GirderProperties.from_params: override '{k}' (value {overrides[k]!r}) is "
@@ -222,7 +230,7 @@ class GirderProperties:
         """(phi, dphi/dx, d2phi/dx2) of modes 1..n_modes at local positions ``xi`` (m from the
         first support), shape ``(len(xi), n_modes)``; zero outside ``0 <= xi < L``."""
         n_modes = self.n_modes(family) if n_modes is None else int(n_modes)
-        xi = np.atleast_1d(np.asarray(xi, dtype=float))
+        xi = np.atleast_1d(np.asarray(xi, dtype=float)).ravel()
         c = self.shape_coefficient(family)
         k = np.arange(1, n_modes + 1) * np.pi / self.length
         on = ((xi >= 0.0) & (xi < self.length)).astype(float)[:, None]
@@ -453,8 +461,8 @@ class Layout:
         """Mode shapes of one family at global positions ``x`` (Eq. 30 and the ground rule of
         Sec. 3.1): ``(phi, dphi/dx, d2phi/dx2)``, each of shape ``(len(x), n_modes_family)``,
         columns ordered as the family block of the flat modal vector.  Zero where x is not on
-        the span that owns the mode."""
-        x = np.atleast_1d(np.asarray(x, dtype=float))
+        the span that owns the mode.  ``x`` is flattened."""
+        x = np.atleast_1d(np.asarray(x, dtype=float)).ravel()
         n = self.n_modes_family(family)
         out = [np.zeros((x.size, n)) for _ in range(3)]
         for s, pr in enumerate(self.spans):

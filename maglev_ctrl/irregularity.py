@@ -9,9 +9,9 @@ Conventions
   ``vertical_left``, ``vertical_right`` (vertical rail profile z_r, **positive downward** like
   z: a positive value moves the reaction plate down and closes the gap, PAPER-NOTES),
   ``lateral_left``, ``lateral_right`` (lateral profile y_r, positive +y).
-  "left" is the reaction plate on the **+y side** (magnets with e_ky > 0), "right" the -y
-  side.  (These are labels tied to the sign of y; in a right-handed x-forward, z-down frame
-  the +y side is to the right of the direction of travel.)
+  "right" is the reaction plate on the **+y side** (magnets with e_ky > 0), "left" the -y
+  side: in the right-handed frame with x forward and z down, +y points to the right of the
+  direction of travel.
 * x is the global track coordinate (the same x as :class:`maglev_ctrl.guideway.Layout`).
 
 Synthesis (Eq. 34b)
@@ -141,7 +141,7 @@ class _ProfileBase:
         return x, {ch: self.evaluate(ch, x) for ch in CHANNELS}
 
     def estimate_psd(self, channel: str, length: float = 1000.0, dx: float = 0.25, x0: float = 0.0,
-                     segment_length: float | None = None, overlap: float = 0.5
+                     segment_length: float | None = None, overlap: float = 0.75
                      ) -> tuple[np.ndarray, np.ndarray]:
         """Welch estimate of the one-sided PSD per rad/m of the stretch ``[x0, x0 + length)``.
 
@@ -492,8 +492,9 @@ class MeasuredProfile(_ProfileBase):
         bad = np.nonzero(np.diff(x) <= 0)[0]
         if bad.size:
             i = int(bad[0])
-            raise ParameterError(f"{source}: column 'x' is not strictly increasing at sample {i + 1} "
-                                 f"(x = {x[i]!r} then {x[i + 1]!r}); expected increasing positions")
+            raise ParameterError(f"{source}: column 'x' is not strictly increasing between samples {i + 1} and "
+                                 f"{i + 2} "
+                                 f"(x = {float(x[i])!r} then {float(x[i + 1])!r}); expected increasing positions")
         missing = [ch for ch in CHANNELS if ch not in channels]
         extra = [k for k in channels if k not in CHANNELS]
         if missing or extra:
@@ -513,17 +514,21 @@ class MeasuredProfile(_ProfileBase):
         self.source, self.kind, self.outside = source, kind, outside
         self.metadata = dict(metadata or {})
 
-    def evaluate(self, channel: str, x: Any, order: int = 0) -> np.ndarray:
-        """Interpolated value or first/second derivative at global x (m)."""
+    def evaluate(self, channel: str, x: Any, order: int = 0, method: str = "exact") -> np.ndarray:
+        """Interpolated value or first/second derivative at global x (m).  ``method`` is
+        accepted for interface compatibility with :class:`IrregularityProfile` ('exact' and
+        'fast' both evaluate the spline)."""
         _check_channel(channel)
+        if method not in ("exact", "fast"):
+            raise ParameterError(f"evaluate: method {method!r}; expected 'exact' or 'fast'")
         order = _check_order(order)
         xa = np.asarray(x, dtype=float)
         out_of = (xa < self.x[0]) | (xa > self.x[-1])
         if np.any(out_of) and self.outside == "error":
             bad = xa[out_of].ravel()
-            raise ParameterError(f"{self.source}: position x = {bad[0]!r} (and {bad.size - 1} more) outside the "
-                                 f"measured range [{self.x[0]!r}, {self.x[-1]!r}]; expected positions inside it "
-                                 f"(or outside='zero')")
+            raise ParameterError(f"{self.source}: position x = {float(bad[0])!r} (and {bad.size - 1} more) "
+                                 f"outside the measured range [{float(self.x[0])!r}, {float(self.x[-1])!r}]; "
+                                 f"expected positions inside it (or outside='zero')")
         y = np.asarray(self._splines[channel](xa, order), dtype=float)
         return np.where(out_of, 0.0, y)
 
@@ -588,7 +593,7 @@ class MeasuredProfile(_ProfileBase):
         for c in header:
             nonfinite = np.nonzero(~np.isfinite(cols[c]))[0]
             if nonfinite.size:
-                raise ParameterError(f"{path}: column '{c}': value {cols[c][nonfinite[0]]!r} at data row "
+                raise ParameterError(f"{path}: column '{c}': value {float(cols[c][nonfinite[0]])!r} at data row "
                                      f"{int(nonfinite[0]) + 1} is not finite; expected finite numbers "
                                      f"(fill gaps before loading)")
         return cls(cols["x"], {ch: cols[ch] for ch in CHANNELS}, source=str(path), kind=kind, outside=outside,
@@ -624,8 +629,8 @@ def _check_column(source: str, name: str, values: Any) -> np.ndarray:
         raise ParameterError(f"{source}: column '{name}' is not numeric; expected real numbers in m") from None
     bad = np.nonzero(~np.isfinite(arr))[0]
     if bad.size:
-        raise ParameterError(f"{source}: column '{name}': value {arr[bad[0]]!r} at sample {int(bad[0]) + 1} is not "
-                             f"finite (NaN or inf); expected finite numbers")
+        raise ParameterError(f"{source}: column '{name}': value {float(arr[bad[0]])!r} at sample "
+                             f"{int(bad[0]) + 1} is not finite (NaN or inf); expected finite numbers")
     return arr
 
 

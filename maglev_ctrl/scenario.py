@@ -1,0 +1,242 @@
+"""Scenarios of the coupled time simulation: what runs over what, how fast, for how long.
+
+A scenario file is TOML with one ``[scenario]`` table (plain keys whose names carry their
+unit, e.g. ``speed_kmh``, ``dt_s``), its ``[scenario.layout]``, ``[scenario.irregularity]``
+and ``[scenario.output]`` sub-tables.  Vehicle, controller, girder and spectrum parameters
+are *not* scenario keys: they come from the parameter files (``--params``/``--set``).
+Loading is strict: unknown keys, wrong types and impossible values raise
+:class:`~maglev_ctrl.params.ParameterError` naming the file, the key, the value and what was
+expected.  The built-in default (``models/base_case.toml``) is the paper's base case
+(Sec. 5.1): 3D, one vehicle, one 25 m span within 300 m of track, 300 km/h, normal
+irregularity, dt = 0.5 ms.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping
+
+from .params import ParameterError, models_dir, parse_set_option
+
+__all__ = ["Scenario", "load_scenario", "default_scenario", "SCENARIO_KEYS", "scenario_markdown"]
+
+# key: (type, check, doc)
+SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
+    "model": ("str:3d|2d", "", "vehicle model: '3d' (146 states per vehicle) or '2d' (68)"),
+    "speed_kmh": ("float", "positive", "constant running speed V in km/h"),
+    "n_vehicles": ("int", "positive", "number of vehicles in the train (Sec. 4.1, Eq. 41)"),
+    "vehicle_spacing_m": ("float", "positive", "distance d_v between the centres of consecutive vehicles, m"),
+    "dt_s": ("float", "positive", "time step of the fixed-step integrator (RK4), s"),
+    "integrator": ("str:rk4|cvodes", "", "'rk4': compiled fixed-step path (default); 'cvodes': adaptive "
+                   "reference path (slow, for checks)"),
+    "cvodes_rtol": ("float", "positive", "relative tolerance of the CVODES reference path"),
+    "extra_time_s": ("float", "nonnegative", "time simulated after the first vehicle's first sensor reaches the "
+                     "end of the layout (the train's own length is added automatically)"),
+    "layout.run_in_m": ("float", "nonnegative", "rigid ground before the first span, m"),
+    "layout.n_spans": ("int", "any", "number of consecutive simply supported spans (>= 1)"),
+    "layout.run_out_m": ("float", "nonnegative", "rigid ground after the last span, m"),
+    "layout.rigid_track": ("bool", "", "true: no girder at all, the whole track is rigid ground"),
+    "layout.span_overrides": ("list", "", "optional list (one table per span) of guideway.* keys that differ on "
+                              "that span, e.g. [{span_length = 30.26, elastic_modulus = 6.44e10}]"),
+    "irregularity.grade": ("str:none|good|normal|poor", "", "irregularity grade (Sec. 3.2); 'none' for a smooth "
+                           "track"),
+    "irregularity.seed": ("int", "nonnegative", "random seed of the phases of Eq. (34b)"),
+    "irregularity.profile_file": ("str", "", "optional measured/saved profile (CSV or NPZ) used instead of "
+                                  "synthesis; '' for none"),
+    "irregularity.taper_m": ("float", "nonnegative", "length over which the profile is faded in from x = "
+                             "start of the vehicle, so the levitated static state is a consistent initial "
+                             "condition"),
+    "output.vehicle_channels": ("list", "", "vehicle output groups recorded for every vehicle: any of 'gaps', "
+                                "'currents', 'forces', 'lateral_forces', 'cabin', 'strokes', or exact output "
+                                "names such as 'bogie1.sensor1.gap'"),
+    "output.girder_points": ("list", "", "points of every span where girder responses are recorded, as "
+                             "fractions of the span length"),
+    "output.record_every": ("int", "positive", "keep every n-th time step in the histories (summaries always "
+                            "use every step)"),
+}
+
+_SECTIONS = ("layout", "irregularity", "output")
+VEHICLE_GROUPS = ("gaps", "currents", "forces", "lateral_forces", "cabin", "strokes", "voltages")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario (SI inside; ``speed`` in m/s)."""
+
+    model: str = "3d"
+    speed_kmh: float = 300.0
+    n_vehicles: int = 1
+    vehicle_spacing_m: float = 12.1
+    dt_s: float = 0.0005
+    integrator: str = "rk4"
+    cvodes_rtol: float = 1e-8
+    extra_time_s: float = 0.0
+    run_in_m: float = 200.0
+    n_spans: int = 1
+    run_out_m: float = 75.0
+    rigid_track: bool = False
+    span_overrides: tuple = ()
+    grade: str = "normal"
+    seed: int = 1
+    profile_file: str = ""
+    taper_m: float = 20.0
+    vehicle_channels: tuple = ("gaps", "currents", "forces", "cabin")
+    girder_points: tuple = (0.25, 0.5)
+    record_every: int = 1
+    source: str = "built-in"
+
+    @property
+    def speed(self) -> float:
+        """Speed in m/s."""
+        return self.speed_kmh / 3.6
+
+    def replace(self, **changes) -> "Scenario":
+        """A new scenario with some fields changed (validated again)."""
+        return _validated(dataclasses.replace(self, **changes), self.source)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        for k, v in d.items():
+            if isinstance(v, tuple):
+                d[k] = list(v)
+        return d
+
+
+_FIELD_OF = {k: k.split(".")[-1] for k in SCENARIO_KEYS}
+
+
+def _bad(where: str, key: str, value: Any, expected: str) -> ParameterError:
+    return ParameterError(f"{where}: key 'scenario.{key}': value {value!r}; expected {expected}")
+
+
+def _check(key: str, value: Any, where: str) -> Any:
+    kind, check, _ = SCENARIO_KEYS[key]
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise _bad(where, key, value, "a finite real number")
+        value = float(value)
+    elif kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise _bad(where, key, value, "an integer")
+    elif kind == "bool":
+        if not isinstance(value, bool):
+            raise _bad(where, key, value, "true or false")
+    elif kind.startswith("str"):
+        if not isinstance(value, str):
+            raise _bad(where, key, value, "a string")
+        if ":" in kind:
+            choices = kind.split(":", 1)[1].split("|")
+            if value not in choices:
+                raise _bad(where, key, value, "one of " + ", ".join(repr(c) for c in choices))
+    elif kind == "list":
+        if not isinstance(value, (list, tuple)):
+            raise _bad(where, key, value, "a list")
+        value = tuple(value)
+    if check == "positive" and not value > 0:
+        raise _bad(where, key, value, "a value > 0")
+    if check == "nonnegative" and not value >= 0:
+        raise _bad(where, key, value, "a value >= 0")
+    return value
+
+
+def _validated(sc: Scenario, where: str) -> Scenario:
+    """Cross-field checks that need no model (the model-dependent ones run before a simulation)."""
+    if not sc.rigid_track and sc.n_spans < 1:
+        raise _bad(where, "layout.n_spans", sc.n_spans, "at least 1 span (set layout.rigid_track = true for a "
+                                                        "track without girders)")
+    if sc.span_overrides and len(sc.span_overrides) != sc.n_spans:
+        raise _bad(where, "layout.span_overrides", list(sc.span_overrides),
+                   f"one table per span ({sc.n_spans} spans)")
+    from .params import SCHEMA
+
+    for i, ov in enumerate(sc.span_overrides):
+        if not isinstance(ov, Mapping):
+            raise _bad(where, "layout.span_overrides", ov, f"a table of guideway keys (span {i + 1})")
+        for k in ov:
+            if f"guideway.{k}" not in SCHEMA:
+                raise _bad(where, "layout.span_overrides", {k: ov[k]},
+                           f"guideway keys only (span {i + 1}; e.g. span_length, elastic_modulus)")
+    for f in sc.girder_points:
+        if isinstance(f, bool) or not isinstance(f, (int, float)) or not 0 < f < 1:
+            raise _bad(where, "output.girder_points", list(sc.girder_points), "fractions strictly between 0 and 1")
+    for ch in sc.vehicle_channels:
+        if not isinstance(ch, str):
+            raise _bad(where, "output.vehicle_channels", list(sc.vehicle_channels), "a list of strings")
+    return sc
+
+
+def _from_tree(tree: Mapping[str, Any], where: str, base: Scenario | None = None) -> Scenario:
+    if set(tree) - {"scenario"}:
+        raise ParameterError(f"{where}: unknown table(s) {sorted(set(tree) - {'scenario'})}; expected only "
+                             f"[scenario] and its sub-tables")
+    sc = tree.get("scenario", {})
+    flat: dict[str, Any] = {}
+    for k, v in sc.items():
+        if k in _SECTIONS:
+            if not isinstance(v, dict):
+                raise _bad(where, k, v, f"a table [scenario.{k}]")
+            for kk, vv in v.items():
+                flat[f"{k}.{kk}"] = vv
+        else:
+            flat[k] = v
+    return _apply(flat, where, base or Scenario())
+
+
+def _apply(flat: Mapping[str, Any], where: str, base: Scenario) -> Scenario:
+    changes = {}
+    for k, v in flat.items():
+        if k not in SCENARIO_KEYS:
+            raise ParameterError(f"{where}: unknown key 'scenario.{k}' (value {v!r}); expected one of the scenario "
+                                 f"keys documented in README 'Scenarios'")
+        changes[_FIELD_OF[k]] = _check(k, v, where)
+    return _validated(dataclasses.replace(base, source=where, **changes), where)
+
+
+def load_scenario(path: str | Path | None = None, overrides: Mapping[str, Any] | list[str] = ()) -> Scenario:
+    """Read a scenario file (or the built-in base case) and apply ``scenario.*`` overrides
+    (a mapping, or ``"scenario.key=value"`` strings as given to ``--set``)."""
+    base_path = models_dir() / "base_case.toml"
+    with open(base_path, "rb") as fh:
+        sc = _from_tree(tomllib.load(fh), str(base_path))
+    if path is not None:
+        p = Path(path)
+        try:
+            with open(p, "rb") as fh:
+                tree = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ParameterError(f"{p}: file not found; expected a scenario TOML file") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ParameterError(f"{p}: not valid TOML ({exc}); expected a scenario file like "
+                                 f"models/base_case.toml") from None
+        sc = _from_tree(tree, str(p), sc)
+    if overrides:
+        if not isinstance(overrides, Mapping):
+            overrides = dict(parse_set_option(s) for s in overrides)
+        flat = {}
+        for k, v in overrides.items():
+            if not k.startswith("scenario."):
+                raise ParameterError(f"--set: key {k!r} is not a scenario key; expected 'scenario.<key>'")
+            flat[k[len("scenario."):]] = v
+        sc = _apply(flat, "--set", sc)
+    return sc
+
+
+def default_scenario() -> Scenario:
+    return load_scenario()
+
+
+def scenario_markdown() -> str:
+    sc = default_scenario()
+    rows = ["| key | default | meaning |", "|---|---|---|"]
+    for k, (_kind, _c, doc) in SCENARIO_KEYS.items():
+        v = getattr(sc, _FIELD_OF[k])
+        if isinstance(v, tuple):
+            v = "[" + ", ".join(repr(x) if isinstance(x, str) else f"{x}" for x in v) + "]"
+        rows.append(f"| `scenario.{k}` | {v!r} | {doc} |".replace("'[", "[").replace("]'", "]"))
+    return "\n".join(rows)
+
+

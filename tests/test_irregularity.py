@@ -1,0 +1,279 @@
+"""Tests of maglev_ctrl.irregularity: Eqs. (34a)-(34b), Table 5, fast evaluation, files."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from maglev_ctrl.irregularity import (
+    CHANNELS,
+    IrregularityProfile,
+    MeasuredProfile,
+    harmonic_wavenumbers,
+    load_profile,
+    psd_eq34a,
+    psd_fra_class,
+)
+from maglev_ctrl.params import ParameterError, default_params
+
+
+@pytest.fixture(scope="module")
+def p():
+    return default_params()
+
+
+@pytest.fixture(scope="module")
+def prof(p):
+    return IrregularityProfile.synthesize(p, "normal", seed=0)
+
+
+# ----------------------------------------------------------------------------- spectrum
+def test_psd_eq34a_values():
+    A, W1, W2 = 2.16e-8, 23.3e-3, 13.1e-2
+    assert psd_eq34a(0.0, A, W1, W2) == pytest.approx(A / W1 ** 2, rel=1e-15)
+    # high-wavenumber asymptote A W2^2 / W^4
+    assert psd_eq34a(1e3, A, W1, W2) == pytest.approx(A * W2 ** 2 / 1e12, rel=1e-7)
+    W = 0.1
+    assert psd_eq34a(W, A, W1, W2) == pytest.approx(A * W2 ** 2 / ((W ** 2 + W1 ** 2) * (W ** 2 + W2 ** 2)),
+                                                    rel=1e-15)
+
+
+def test_fra_class_spectra_are_separate_and_ordered():
+    W = np.array([0.05, 0.8245, 3.0])
+    S = np.array([psd_fra_class(W, c) for c in range(1, 7)])
+    assert np.all(np.diff(S, axis=0) < 0)  # class 6 is the best track
+    # at Omega = Omega_c: k A / (2 Omega_c^2), class 3 vertical A = 0.6816 cm^2 rad/m
+    assert S[2, 1] == pytest.approx(0.25 * 0.6816e-4 / (2 * 0.8245 ** 2), rel=1e-12)
+    with pytest.raises(ParameterError, match="track class 7"):
+        psd_fra_class(W, 7)
+
+
+def test_default_band(prof):
+    m = harmonic_wavenumbers(0.002, 0.01, 6.2832)
+    assert m[0] == 5 and m[-1] == 3141 and np.all(np.diff(m) == 1)
+    assert prof.n_harmonics == 3137
+    np.testing.assert_allclose(prof.wavenumbers[[0, -1]], [0.01, 6.282], rtol=1e-15)
+    assert prof.period == pytest.approx(2 * math.pi / 0.002, rel=1e-15)
+
+
+def test_amplitudes_follow_eq34b(prof, p):
+    W = prof.wavenumbers
+    for ch in CHANNELS:
+        fam = ch.split("_")[0]
+        S = psd_eq34a(W, p[f"irregularity.{fam}.A"], p[f"irregularity.{fam}.Omega1"], p[f"irregularity.{fam}.Omega2"])
+        np.testing.assert_allclose(prof.amplitudes[ch], np.sqrt(2 * S * 0.002), rtol=1e-15)
+        assert np.all((prof.phases[ch] >= 0) & (prof.phases[ch] < 2 * math.pi))
+    # the four channels carry different phases
+    ph = np.array([prof.phases[ch] for ch in CHANNELS])
+    assert np.min(np.abs(ph[:, None, :] - ph[None, :, :]).max(axis=2) + np.eye(4) * 10) > 1.0
+
+
+def test_seed_reproducibility(p, prof):
+    x = np.linspace(0, 1000, 501)
+    same = IrregularityProfile.synthesize(p, "normal", seed=0)
+    other = IrregularityProfile.synthesize(p, "normal", seed=1)
+    for ch in CHANNELS:
+        a = prof.evaluate(ch, x)
+        np.testing.assert_array_equal(a, same.evaluate(ch, x))
+        assert np.sqrt(np.mean((a - other.evaluate(ch, x)) ** 2)) > 0.5 * np.sqrt(prof.variance(ch))
+
+
+def test_mean_square_over_one_period_equals_sum_of_half_squares(prof):
+    """Exact harmonic identity: (1/P) int_0^P w^2 dx = sum a_i^2 / 2 for P = 2 pi / dOmega.
+    The trapezoid rule on M = 8192 > 2 max(m_i) equal steps is exact for this trigonometric
+    polynomial, so the identity holds to rounding."""
+    x = prof.period * np.arange(8192) / 8192
+    for ch in ("vertical_left", "lateral_right"):
+        w = prof.evaluate(ch, x)
+        assert np.mean(w ** 2) == pytest.approx(prof.variance(ch), rel=1e-12)
+        # the variance equals the midpoint sum of S dOmega over the band (Eq. 34b by construction)
+    # left and right are independent: their correlation over a period is small
+    wl = prof.evaluate("vertical_left", x)
+    wr = prof.evaluate("vertical_right", x)
+    assert abs(np.mean(wl * wr)) / prof.variance("vertical_left") < 0.1
+
+
+def test_grades(p, prof):
+    x = np.linspace(-50, 600, 301)
+    poor = IrregularityProfile.synthesize(p, "poor", seed=0)
+    good = IrregularityProfile.synthesize(p, "good", seed=0)
+    none = IrregularityProfile.synthesize(p, "none", seed=0)
+    amp = IrregularityProfile.synthesize(p.with_overrides({"irregularity.grade_scales": "amplitude"}), "poor", seed=0)
+    for ch in CHANNELS:
+        w = prof.evaluate(ch, x)
+        tol = 1e-13 * np.abs(w).max()
+        np.testing.assert_allclose(poor.evaluate(ch, x), math.sqrt(2) * w, rtol=0, atol=tol)
+        np.testing.assert_allclose(good.evaluate(ch, x), math.sqrt(0.5) * w, rtol=0, atol=tol)
+        np.testing.assert_allclose(amp.evaluate(ch, x), 2 * w, rtol=0, atol=tol)
+        assert poor.variance(ch) == pytest.approx(2 * prof.variance(ch), rel=1e-14)  # RMS x sqrt(2)
+        for order in (0, 1, 2):
+            assert np.all(none.evaluate(ch, x, order) == 0)
+            assert np.all(none.evaluate(ch, x, order, method="fast") == 0)
+    assert poor.target_psd("vertical_left", 0.5) == pytest.approx(2 * prof.target_psd("vertical_left", 0.5))
+    assert amp.target_psd("vertical_left", 0.5) == pytest.approx(4 * prof.target_psd("vertical_left", 0.5))
+
+
+def test_derivatives_match_finite_differences(prof):
+    """8th-order central differences (step 0.01 m, truncation ~(Omega_max h)^8 / 630 ~ 4e-13)
+    of the exact sum agree with the analytic derivatives to 1e-6 of their maximum."""
+    x = np.linspace(3.0, 997.0, 300)
+    h = 0.01
+    c = np.array([1 / 280, -4 / 105, 1 / 5, -4 / 5, 0, 4 / 5, -1 / 5, 4 / 105, -1 / 280])
+    offs = np.arange(-4, 5) * h
+    for ch in ("vertical_right", "lateral_left"):
+        for order in (1, 2):
+            f = np.array([prof.evaluate(ch, x + o, order - 1) for o in offs])
+            fd = c @ f / h
+            exact = prof.evaluate(ch, x, order)
+            assert np.max(np.abs(fd - exact)) < 1e-6 * np.max(np.abs(exact))
+
+
+def test_fast_path_matches_exact_sum(prof):
+    """Quintic Hermite on the FFT grid (M = 2^17, h = 0.024 m): measured max error / max |f|
+    = 3e-13 (value), 1e-11 (slope), 7e-11 (curvature) for the default band."""
+    M, h = prof.fast_grid()
+    assert M == 2 ** 17 and h == pytest.approx(prof.period / M)
+    rng = np.random.default_rng(11)
+    x = np.concatenate([rng.uniform(-200.0, 7000.0, 2500), np.arange(5) * h, [prof.period, -prof.period]])
+    for ch in CHANNELS:
+        for order, tol in ((0, 1e-11), (1, 1e-10), (2, 1e-9)):
+            e = prof.evaluate(ch, x, order)
+            f = prof.evaluate(ch, x, order, method="fast")
+            assert np.max(np.abs(f - e)) < tol * np.max(np.abs(e))
+    # a coarser grid is O(h^6): halving h divides the error by ~64
+    errs = []
+    for Mc in (2 ** 14, 2 ** 15):
+        q = IrregularityProfile(prof.multipliers, prof.delta_Omega, prof.amplitudes, prof.phases, fast_points=Mc)
+        xs = x[:800]
+        errs.append(np.max(np.abs(q.evaluate("vertical_left", xs, method="fast") - q.evaluate("vertical_left", xs))))
+    assert 30 < errs[0] / errs[1] < 130
+
+
+def test_welch_psd_matches_eq34a(prof):
+    """1000 m of each channel, Welch (25 m Hann segments, 75 % overlap).  Over the bins from
+    the 6th (1.5 rad/m; below, the 0.25 rad/m resolution biases the Omega^-4 slope) to
+    0.9 Omega_max: mean |ln(S_est/S)| = 0.092, 0.082, 0.107, 0.097 (mean 0.095) and mean
+    ln(S_est/S) = -0.047, 0.025, 0.056, 0.023.  The scatter is the estimator's (it falls to
+    0.03 for 4000 m); over 40 seeds the four-channel mean stays in 0.06-0.098."""
+    errs, bias = [], []
+    for ch in CHANNELS:
+        W, S = prof.estimate_psd(ch, 1000.0, 0.25)
+        T = prof.target_psd(ch, W)
+        sel = (np.arange(W.size) >= 5) & (W <= 0.9 * 6.2832)
+        assert sel.sum() == 17
+        ln = np.log(S[sel] / T[sel])
+        errs.append(np.mean(np.abs(ln)))
+        bias.append(np.mean(ln))
+    assert np.mean(errs) < 0.10
+    assert max(errs) < 0.15
+    assert abs(np.mean(bias)) < 0.05
+
+
+def test_psd_units_per_rad_per_m(prof):
+    """Parseval: the estimate integrates over Omega to the variance of a pure harmonic."""
+    a, W0 = 2e-3, 0.6 * math.pi
+    single = IrregularityProfile([300], W0 / 300, {ch: [a] for ch in CHANNELS}, {ch: [0.3] for ch in CHANNELS})
+    W, S = single.estimate_psd("vertical_left", 2000.0, 0.1, segment_length=100.0)
+    assert np.sum(S) * (W[1] - W[0]) == pytest.approx(a ** 2 / 2, rel=0.01)
+    assert W[np.argmax(S)] == pytest.approx(W0, abs=W[1] - W[0])
+
+
+# ----------------------------------------------------------------------------- files
+def test_npz_round_trip(prof, tmp_path):
+    path = prof.to_npz(tmp_path / "prof.npz")
+    back = load_profile(path)
+    assert isinstance(back, IrregularityProfile)
+    assert back.metadata == prof.metadata
+    x = np.linspace(-10, 2000, 777)
+    for ch in CHANNELS:
+        np.testing.assert_array_equal(back.evaluate(ch, x, 1), prof.evaluate(ch, x, 1))
+        np.testing.assert_array_equal(back.evaluate(ch, x, 2, method="fast"), prof.evaluate(ch, x, 2, method="fast"))
+
+
+def test_csv_round_trip_and_measured_profile(prof, tmp_path):
+    path = prof.to_csv(tmp_path / "prof.csv", length=200.0, dx=0.05)
+    meas = MeasuredProfile.from_csv(path)
+    assert meas.metadata["grade"] == "normal" and meas.metadata["seed"] == 0
+    assert meas.metadata["Omega_max"] == 6.2832
+    x, vals = prof.sample(200.0, 0.05)
+    np.testing.assert_array_equal(meas.x, x)
+    for ch in CHANNELS:
+        np.testing.assert_array_equal(meas.values[ch], vals[ch])
+        # the spline interpolates the samples (to rounding)
+        np.testing.assert_allclose(meas.evaluate(ch, x), vals[ch], rtol=0, atol=1e-14 * np.abs(vals[ch]).max())
+    # between samples (dx = 0.05 m, Omega_max dx = 0.31) the quintic spline is accurate to
+    # 4e-11 (value), 2e-8 (slope), 4e-6 (curvature) of the maximum
+    xt = np.random.default_rng(5).uniform(1.0, 199.0, 2000)
+    for order, tol in ((0, 1e-9), (1, 1e-7), (2, 2e-5)):
+        e = prof.evaluate("vertical_left", xt, order)
+        assert np.max(np.abs(meas.evaluate("vertical_left", xt, order) - e)) < tol * np.max(np.abs(e))
+    # measured -> csv -> measured, and measured -> npz -> measured
+    again = MeasuredProfile.from_csv(meas.to_csv(tmp_path / "again.csv"))
+    npz = load_profile(meas.to_npz(tmp_path / "meas.npz"))
+    for ch in CHANNELS:
+        np.testing.assert_array_equal(again.evaluate(ch, xt, 2), meas.evaluate(ch, xt, 2))
+        np.testing.assert_array_equal(npz.evaluate(ch, xt, 1), meas.evaluate(ch, xt, 1))
+
+
+def _write(path, header, rows):
+    path.write_text(header + "\n" + "\n".join(",".join(str(v) for v in r) for r in rows) + "\n")
+    return path
+
+
+def test_measured_profile_errors(tmp_path):
+    cols = "x," + ",".join(CHANNELS)
+    good = [[i * 0.5, 0.0, 0.0, 0.0, 0.0] for i in range(10)]
+    bad_x = [r[:] for r in good]
+    bad_x[4][0] = 1.0
+    with pytest.raises(ParameterError, match=r"nonmono\.csv: column 'x' is not strictly increasing between "
+                                             r"samples 4 and 5 \(x = 1\.5 then 1\.0\)"):
+        MeasuredProfile.from_csv(_write(tmp_path / "nonmono.csv", cols, bad_x))
+    nan = [r[:] for r in good]
+    nan[3][2] = "nan"
+    with pytest.raises(ParameterError, match=r"nan\.csv: column 'vertical_right'.*not finite"):
+        MeasuredProfile.from_csv(_write(tmp_path / "nan.csv", cols, nan))
+    with pytest.raises(ParameterError, match=r"cols\.csv: wrong columns: missing \['lateral_right'\], "
+                                             r"unexpected \['lat_r'\]"):
+        MeasuredProfile.from_csv(_write(tmp_path / "cols.csv", cols.replace("lateral_right", "lat_r"), good))
+    txt = [r[:] for r in good]
+    txt[2][3] = "abc"
+    with pytest.raises(ParameterError, match=r"txt\.csv: column 'lateral_left', line 4: value 'abc'"):
+        MeasuredProfile.from_csv(_write(tmp_path / "txt.csv", cols, txt))
+    with pytest.raises(ParameterError, match="short.csv: column 'x' has 3 samples"):
+        MeasuredProfile.from_csv(_write(tmp_path / "short.csv", cols, good[:3]))
+    with pytest.raises(ParameterError, match="missing.csv: file not found"):
+        MeasuredProfile.from_csv(tmp_path / "missing.csv")
+    meas = MeasuredProfile.from_csv(_write(tmp_path / "ok.csv", cols, good))
+    with pytest.raises(ParameterError, match=r"ok\.csv: position x = 7\.0 .*outside the measured range"):
+        meas.evaluate("vertical_left", [1.0, 7.0])
+    zero = MeasuredProfile(meas.x, meas.values, outside="zero")
+    assert zero.evaluate("lateral_left", [-1.0, 100.0], 2).tolist() == [0.0, 0.0]
+
+
+def test_bad_inputs(p, prof):
+    with pytest.raises(ParameterError, match="grade 'bad'"):
+        IrregularityProfile.synthesize(p, "bad")
+    with pytest.raises(ParameterError, match="seed -1"):
+        IrregularityProfile.synthesize(p, "normal", seed=-1)
+    with pytest.raises(ParameterError, match="channel 'vertical'"):
+        prof.evaluate("vertical", [0.0])
+    with pytest.raises(ParameterError, match="order 3"):
+        prof.evaluate("vertical_left", [0.0], 3)
+    with pytest.raises(ParameterError, match="method 'slow'"):
+        prof.evaluate("vertical_left", [0.0], method="slow")
+    with pytest.raises(ParameterError, match="Omega_min"):
+        harmonic_wavenumbers(0.002, 1.0, 0.5)
+    with pytest.raises(ParameterError, match="power of two"):
+        IrregularityProfile(prof.multipliers, prof.delta_Omega, prof.amplitudes, prof.phases,
+                            fast_points=5000).fast_grid()
+
+
+def test_plot_returns_figure(prof):
+    fig = prof.plot(length=100.0, dx=0.5, psd_length=400.0)
+    axes = fig.get_axes()
+    assert len(axes) == 4
+    assert len(axes[0].get_lines()) == 2 and len(axes[3].get_lines()) == 3  # two channels + target
+    y = axes[0].get_lines()[0].get_ydata()
+    np.testing.assert_allclose(y, 1e3 * prof.evaluate("vertical_left", np.arange(201) * 0.5), rtol=1e-12)
