@@ -237,10 +237,12 @@ class CoupledModel:
 
     Functions (all named, inputs/outputs named):
 
-    * ``rhs(X, t, U, P) -> (Xdot, Y, qdd)`` the coupled ODE; ``U`` holds each vehicle's
+    * ``rhs(X, t, U, P) -> Xdot`` the coupled ODE; ``U`` holds each vehicle's
       irregularity inputs (columns stacked), ``P`` the runtime parameters;
-    * ``step(X, t, U0, Uh, U1, P) -> (Xn, Y, qdd)`` one RK4 step (``U`` at t, t+h/2, t+h),
-      recording at the start of the step;
+    * ``record(X, t, U, P) -> (Y, G)`` the recorded vehicle outputs and ``[q; q'']``;
+    * ``step(X, t, h, U0, Uh, U1, P) -> (Xn, Y, G)`` one RK4 step of length h (``U`` at t,
+      t+h/2, t+h), recording at the start of the step (``G = [q; q'']``); a step with
+      ``h = 0`` leaves the state unchanged, which pads a chunk to its compiled length;
     * ``chunk(n)`` the step chained n times with ``mapaccum``, compiled when a C compiler
       exists (cached on disk by a hash of the model), otherwise run by CasADi's VM.
     """
@@ -260,15 +262,15 @@ class CoupledModel:
         self.n_rec = len(self.rec_rows)
         nS = structure.n_spans
         # runtime parameter vector layout
-        self._p_layout = [("V", 1), ("dt", 1), ("X0", self.n_vehicles), ("start", nS), ("length", nS),
+        self._p_layout = [("V", 1), ("X0", self.n_vehicles), ("start", nS), ("length", nS),
                           ("c_bend", nS), ("c_tors", nS), ("H_g", nS), ("omega", self.nm), ("zeta", self.nm)]
         self.n_p = sum(n for _, n in self._p_layout)
         self._build()
         self._chunks: dict[int, ca.Function] = {}
 
     # ------------------------------------------------------------ parameters
-    def parameter_vector(self, speed: float, dt: float, X0: Sequence[float], modal: dict) -> np.ndarray:
-        vals = {"V": [speed], "dt": [dt], "X0": list(X0), **{k: list(modal[k]) for k in
+    def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict) -> np.ndarray:
+        vals = {"V": [speed], "X0": list(X0), **{k: list(modal[k]) for k in
                                                              ("start", "length", "c_bend", "c_tors", "H_g",
                                                               "omega", "zeta")}}
         out = []
@@ -366,9 +368,13 @@ class CoupledModel:
         xdot = ca.mtimes(A, xv) + ca.mtimes(B, uf)
         yrec = ca.mtimes(Crec, xv) + ca.mtimes(Drec, uf)
         self.vehicle_rates = ca.Function(
-            "vehicle_rates", [xv, Xc, q, qd, qdd, up, gp], [xdot, yrec],
-            ["x", "Xc", "q", "qd", "qdd", "u_part", "gp"], ["xdot", "y"])
-        for f in (self.vehicle_loads, self.vehicle_rates):
+            "vehicle_rates", [xv, Xc, q, qd, qdd, up, gp], [xdot],
+            ["x", "Xc", "q", "qd", "qdd", "u_part", "gp"], ["xdot"])
+        # the recorded outputs are needed once per step only, not at every RK4 stage
+        self.vehicle_outputs = ca.Function(
+            "vehicle_outputs", [xv, Xc, q, qd, qdd, up, gp], [yrec],
+            ["x", "Xc", "q", "qd", "qdd", "u_part", "gp"], ["y"])
+        for f in (self.vehicle_loads, self.vehicle_rates, self.vehicle_outputs):
             if f.has_free():
                 raise RuntimeError(f"internal error: {f.name()} has free variables")
 
@@ -391,43 +397,51 @@ class CoupledModel:
             qddm = ca.sum2(Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
         else:
             qddm = ca.MX(0, 1)
-        Xdot, Y = rates(Xv, Xcs, qm, qdm, qddm, Upart, gpm)
+        Xdot = rates(Xv, Xcs, qm, qdm, qddm, Upart, gpm)
+        Y = self.vehicle_outputs.map(Nv, "serial")(Xv, Xcs, qm, qdm, qddm, Upart, gpm)
         rhs_out = ca.vertcat(ca.vec(Xdot), qdm, qddm)
-        self.rhs = ca.Function("coupled_rhs", [X, t, U, P], [rhs_out, ca.vec(Y), qddm],
-                               ["X", "t", "U", "P"], ["Xdot", "Y", "qdd"])
+        self.rhs = ca.Function("coupled_rhs", [X, t, U, P], [rhs_out], ["X", "t", "U", "P"], ["Xdot"])
+        self.record = ca.Function("coupled_record", [X, t, U, P], [ca.vec(Y), ca.vertcat(qm, qddm)],
+                                  ["X", "t", "U", "P"], ["Y", "G"])
         # ---- one RK4 step
         U0, Uh, U1 = (ca.MX.sym(n, nu * Nv) for n in ("U0", "Uh", "U1"))
-        h = pp["dt"]
-        k1, Y0, qdd0 = self.rhs(X, t, U0, P)
-        k2 = self.rhs(X + 0.5 * h * k1, t + 0.5 * h, Uh, P)[0]
-        k3 = self.rhs(X + 0.5 * h * k2, t + 0.5 * h, Uh, P)[0]
-        k4 = self.rhs(X + h * k3, t + h, U1, P)[0]
+        h = ca.MX.sym("h")
+        k1 = self.rhs(X, t, U0, P)
+        k2 = self.rhs(X + 0.5 * h * k1, t + 0.5 * h, Uh, P)
+        k3 = self.rhs(X + 0.5 * h * k2, t + 0.5 * h, Uh, P)
+        k4 = self.rhs(X + h * k3, t + h, U1, P)
         Xn = X + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        self.step = ca.Function("coupled_step", [X, t, U0, Uh, U1, P], [Xn, Y0, qdd0],
-                                ["X", "t", "U0", "Uh", "U1", "P"], ["Xn", "Y", "qdd"])
+        Y0, G0 = self.record(X, t, U0, P)
+        self.step = ca.Function("coupled_step", [X, t, h, U0, Uh, U1, P], [Xn, Y0, G0],
+                                ["X", "t", "h", "U0", "Uh", "U1", "P"], ["Xn", "Y", "G"])
         if self.step.has_free():
             raise RuntimeError("internal error: coupled_step has free variables")
 
     # ------------------------------------------------------------ hashing / compiling
     def model_hash(self) -> str:
-        h = hashlib.sha256()
-        for M in (self.model.A, self.model.B, self.model.C[self.rec_rows], self.model.D[self.rec_rows],
-                  self.model.C[self.iface.out_force_z], self.model.D[self.iface.out_force_z],
-                  self.iface.magnet_x, self.iface.magnet_y, self.iface.sensor_x, self.iface.sensor_y,
-                  self.iface.magnet_weight):
-            h.update(np.ascontiguousarray(M, float).tobytes())
-        h.update(f"{self.model.kind}|{self.n_vehicles}|{self.structure.key()}|{ca.__version__}".encode())
-        return h.hexdigest()[:20]
+        """Hash of the exact step function (its serialised CasADi graph holds every constant
+        of the vehicle and the structure), the CasADi version and the platform."""
+        if not hasattr(self, "_hash"):
+            h = hashlib.sha256(self.step.serialize().encode())
+            h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
+            self._hash = h.hexdigest()[:20]
+        return self._hash
 
     def chunk(self, n_steps: int, compiled: bool | None = None) -> ca.Function:
-        """``n_steps`` RK4 steps chained by ``mapaccum``: inputs ``X0`` (state), ``t``
-        (1 x n), ``U0, Uh, U1`` ((nu*Nv) x n), ``P``; outputs ``X`` (states after each
-        step), ``Y`` and ``qdd`` (recorded at the start of each step)."""
+        """``n_steps`` RK4 steps chained by ``mapaccum``: inputs ``X`` (initial state),
+        ``t`` and ``h`` (1 x n), ``U0, Uh, U1`` ((nu*Nv) x n), ``P``; outputs ``X_end`` (state after
+        the last step), ``Y`` (recorded vehicle outputs) and ``G`` (``[q; q'']`` of the
+        girder), both at the start of each step."""
         key = (n_steps, compiled)
         if key in self._chunks:
             return self._chunks[key]
         name = f"maglev_{self.model_hash()}_{n_steps}"
-        acc = self.step.mapaccum(name, n_steps, [0], [0])
+        accum = self.step.mapaccum(name + "_steps", n_steps, [0], [0])
+        ins = [ca.MX.sym(n, *self.step.size_in(i)) if i in (0, 6) else
+               ca.MX.sym(n, self.step.size_in(i)[0], n_steps)
+               for i, n in enumerate(self.step.name_in())]
+        Xs, Ys, Gs = accum(*ins)
+        acc = ca.Function(name, ins, [Xs[:, -1], Ys, Gs], self.step.name_in(), ["X_end", "Y", "G"])
         want = compiler_available() is not None if compiled is None else compiled
         f = acc
         if want:
@@ -463,3 +477,51 @@ class CoupledModel:
             print(f"maglev_ctrl: could not load {so.name} ({exc}); using CasADi's virtual machine", file=sys.stderr)
             so.unlink(missing_ok=True)
             return None
+
+
+# --------------------------------------------------------------------------- ground solver
+class GroundSolver:
+    """Classical RK4 for one vehicle on rigid ground, evaluated exactly as the compiled
+    step but in the vehicle's modal coordinates.
+
+    On the ground the vehicle is LTI with known inputs, so one RK4 step is the linear map
+    ``x+ = M x + G0 u(t) + Gh u(t + h/2) + G1 u(t + h)`` with
+    ``M = I + hA + (hA)^2/2 + (hA)^3/6 + (hA)^4/24``,
+    ``G0 = h/6 (B + hAB + h^2 A^2 B/2 + h^3 A^3 B/4)``,
+    ``Gh = h/6 (4B + 2hAB + h^2 A^2 B/2)``, ``G1 = h B/6``.
+    Diagonalising A turns the recursion into independent scalar ones, and the inputs into
+    one matrix product for all steps.
+    """
+
+    def __init__(self, model: VehicleModel, h: float, rec_rows: Sequence[int]):
+        A, B = model.A, model.B
+        C, D = model.C[list(rec_rows)], model.D[list(rec_rows)]
+        lam, Vm = np.linalg.eig(A)
+        Vinv = np.linalg.inv(Vm)
+        z = h * lam
+        self.mu = 1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24
+        AB = A @ B
+        A2B = A @ AB
+        A3B = A @ A2B
+        G0 = h / 6 * (B + h * AB + h ** 2 / 2 * A2B + h ** 3 / 4 * A3B)
+        Gh = h / 6 * (4 * B + 2 * h * AB + h ** 2 / 2 * A2B)
+        G1 = h / 6 * B
+        self.G0, self.Gh, self.G1 = G0, Gh, G1
+        self.V, self.Vinv, self.CV, self.D = Vm, Vinv, C @ Vm, D
+        self.h = h
+
+    def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray):
+        """Steps with inputs U0, Uh, U1 (nu x n): returns (x_end, Y (n_rec x n)) where Y is
+        recorded at the start of each step, as in the compiled step."""
+        from scipy.signal import lfilter
+
+        n = U0.shape[1]
+        W = self.Vinv @ (self.G0 @ U0 + self.Gh @ Uh + self.G1 @ U1)  # (nx, n) complex
+        z0 = self.Vinv @ x0
+        # z_{k+1} = mu z_k + W_k for every mode: a first-order recursive filter per mode
+        Znext = np.empty_like(W)
+        for i, mu in enumerate(self.mu):
+            Znext[i] = lfilter([1.0], [1.0, -mu], W[i], zi=[mu * z0[i]])[0]
+        Z = np.hstack([z0[:, None], Znext[:, :-1]])  # state at the start of each step
+        Y = (self.CV @ Z).real + self.D @ U0
+        return (self.V @ Znext[:, -1]).real, Y

@@ -397,6 +397,45 @@ class IrregularityProfile(_ProfileBase):
             self._grids[channel] = g
         return g
 
+    def evaluate_orders(self, channel: str, x: Any, max_order: int) -> list[np.ndarray]:
+        """Value and derivatives up to ``max_order`` (<= 2) by the fast path, sharing the
+        grid look-up and the Hermite basis between the orders."""
+        got = self.evaluate_many(x, [(channel, o) for o in range(max_order + 1)])
+        return [got[(channel, o)] for o in range(max_order + 1)]
+
+    def evaluate_many(self, x: Any, requests) -> dict:
+        """Fast-path values ``{(channel, order): array}`` at the same positions ``x`` for
+        several channels and derivative orders (0..2), sharing the grid look-up and the
+        quintic Hermite basis."""
+        xa = np.asarray(x, dtype=float)
+        requests = list(requests)
+        if self.n_harmonics == 0:
+            return {r: np.zeros(xa.shape) for r in requests}
+        M, h = self.fast_grid()
+        u = np.mod(xa.ravel(), self.period) / h
+        j = np.floor(u).astype(np.int64)
+        t = u - j
+        j %= M
+        j1 = (j + 1) % M
+        t2 = t * t
+        t3 = t2 * t
+        t4 = t3 * t
+        t5 = t4 * t
+        H0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
+        H1 = h * (t - 6 * t3 + 8 * t4 - 3 * t5)
+        H2 = h * h * (0.5 * t2 - 1.5 * t3 + 1.5 * t4 - 0.5 * t5)
+        H3 = 1 - H0
+        H4 = h * (-4 * t3 + 7 * t4 - 3 * t5)
+        H5 = h * h * (0.5 * t3 - t4 + 0.5 * t5)
+        out = {}
+        for channel, order in requests:
+            g = self._grid(_check_channel(channel))
+            order = _check_order(order)
+            r0, r1, r2 = g[order], g[order + 1], g[order + 2]
+            val = H0 * r0[j] + H3 * r0[j1] + H1 * r1[j] + H4 * r1[j1] + H2 * r2[j] + H5 * r2[j1]
+            out[(channel, order)] = val.reshape(xa.shape)
+        return out
+
     def _evaluate_fast(self, channel: str, x: Any, order: int) -> np.ndarray:
         xa = np.asarray(x, dtype=float)
         if self.n_harmonics == 0:
