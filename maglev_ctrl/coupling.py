@@ -170,9 +170,10 @@ def modal_parameters(layout: Layout | None, structure: ModalStructure) -> dict[s
     }
 
 
-def _shapes(x: ca.SX, structure: ModalStructure, start, length, c_bend, c_tors, derivs: int):
+def _shapes(x: ca.SX, x_on: ca.SX, structure: ModalStructure, start, length, c_bend, c_tors, derivs: int):
     """Mode shapes of every family at points ``x`` (column), by the sine recurrence
-    ``sin((n+1)a) = sin(na)cos(a) + cos(na)sin(a)``.
+    ``sin((n+1)a) = sin(na)cos(a) + cos(na)sin(a)``; whether a point is on a span is
+    decided at ``x_on`` (the point's position at the middle of the current step).
 
     Returns ``{family_index: [phi, phi', phi''][:derivs+1]}`` each (P x n_family) SX, and the
     per-point ``H_g`` of the span the point is on (for the lateral lever)."""
@@ -180,7 +181,8 @@ def _shapes(x: ca.SX, structure: ModalStructure, start, length, c_bend, c_tors, 
     out = {f: [[] for _ in range(derivs + 1)] for f in range(3)}
     for s in range(structure.n_spans):
         xi = x - start[s]
-        on = (xi >= 0) * (xi < length[s])
+        xo = x_on - start[s]
+        on = (xo >= 0) * (xo < length[s])
         k1 = math.pi / length[s]
         a = k1 * xi
         s1, c1 = ca.sin(a), ca.cos(a)
@@ -204,11 +206,11 @@ def _shapes(x: ca.SX, structure: ModalStructure, start, length, c_bend, c_tors, 
     return res
 
 
-def _span_weight(x: ca.SX, structure: ModalStructure, start, length, values) -> ca.SX:
+def _span_weight(x_on: ca.SX, structure: ModalStructure, start, length, values) -> ca.SX:
     """Per point, the value of a per-span quantity on the span the point is on (0 on ground)."""
-    acc = ca.SX.zeros(x.shape[0], 1)
+    acc = ca.SX.zeros(x_on.shape[0], 1)
     for s in range(structure.n_spans):
-        xi = x - start[s]
+        xi = x_on - start[s]
         acc += ((xi >= 0) * (xi < length[s])) * values[s]
     return acc
 
@@ -305,6 +307,7 @@ class CoupledModel:
         # symbols of one vehicle
         xv = ca.SX.sym("x", nx)
         Xc = ca.SX.sym("Xc")
+        Xon = ca.SX.sym("Xc_on")  # position at which "on a span" is decided (mid-step)
         q = ca.SX.sym("q", nm)
         qd = ca.SX.sym("qd", nm)
         qdd = ca.SX.sym("qdd", nm)
@@ -320,12 +323,13 @@ class CoupledModel:
 
         xm = Xc + ca.DM(iface.magnet_x)
         xs = Xc + ca.DM(iface.sensor_x)
+        xm_on, xs_on = Xon + ca.DM(iface.magnet_x), Xon + ca.DM(iface.sensor_x)
         u = ca.SX(ui)
         if nm > 0:
-            Sm = _shapes(xm, st, start, length, c_bend, c_tors, 0)
-            Ss = _shapes(xs, st, start, length, c_bend, c_tors, 2)
+            Sm = _shapes(xm, xm_on, st, start, length, c_bend, c_tors, 0)
+            Ss = _shapes(xs, xs_on, st, start, length, c_bend, c_tors, 2)
             ey_m, ey_s = ca.DM(iface.magnet_y), ca.DM(iface.sensor_y)
-            Hg_m = _span_weight(xm, st, start, length, H_g)
+            Hg_m = _span_weight(xm_on, st, start, length, H_g)
             zt_m = ca.mtimes(Sm[2][0], qt) if nt else ca.SX.zeros(len(iface.magnet_x), 1)
             rz_m = ca.mtimes(Sm[0][0], qz) + (ey_m * zt_m if consistent else 0)
             rz_s = ca.mtimes(Ss[0][0], qz)
@@ -361,19 +365,20 @@ class CoupledModel:
             Q = ca.SX(0, 1)
             g_acc = ca.SX.zeros(nu, 1)
         self.vehicle_loads = ca.Function(
-            "vehicle_loads", [xv, Xc, q, qd, ui, gp], [Q, u], ["x", "Xc", "q", "qd", "u_irr", "gp"], ["Q", "u"])
+            "vehicle_loads", [xv, Xc, Xon, q, qd, ui, gp], [Q, u], ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp"],
+            ["Q", "u"])
         up = ca.SX.sym("u_part", nu)
-        g_acc_f = ca.Function("g_acc", [Xc, q, qd, qdd, gp], [g_acc])
-        uf = up + g_acc_f(Xc, q, qd, qdd, gp)
+        g_acc_f = ca.Function("g_acc", [Xc, Xon, q, qd, qdd, gp], [g_acc])
+        uf = up + g_acc_f(Xc, Xon, q, qd, qdd, gp)
         xdot = ca.mtimes(A, xv) + ca.mtimes(B, uf)
         yrec = ca.mtimes(Crec, xv) + ca.mtimes(Drec, uf)
         self.vehicle_rates = ca.Function(
-            "vehicle_rates", [xv, Xc, q, qd, qdd, up, gp], [xdot],
-            ["x", "Xc", "q", "qd", "qdd", "u_part", "gp"], ["xdot"])
+            "vehicle_rates", [xv, Xc, Xon, q, qd, qdd, up, gp], [xdot],
+            ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"], ["xdot"])
         # the recorded outputs are needed once per step only, not at every RK4 stage
         self.vehicle_outputs = ca.Function(
-            "vehicle_outputs", [xv, Xc, q, qd, qdd, up, gp], [yrec],
-            ["x", "Xc", "q", "qd", "qdd", "u_part", "gp"], ["y"])
+            "vehicle_outputs", [xv, Xc, Xon, q, qd, qdd, up, gp], [yrec],
+            ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"], ["y"])
         for f in (self.vehicle_loads, self.vehicle_rates, self.vehicle_outputs):
             if f.has_free():
                 raise RuntimeError(f"internal error: {f.name()} has free variables")
@@ -382,6 +387,7 @@ class CoupledModel:
         Nv = self.n_vehicles
         X = ca.MX.sym("X", self.n_state)
         t = ca.MX.sym("t")
+        t_on = ca.MX.sym("t_on")
         U = ca.MX.sym("U", nu * Nv)
         P = ca.MX.sym("P", self.n_p)
         pp = self._split_p(P)
@@ -389,29 +395,37 @@ class CoupledModel:
         Xv = ca.reshape(X[:nx * Nv], nx, Nv)
         qm, qdm = X[nx * Nv:nx * Nv + nm], X[nx * Nv + nm:]
         Xcs = (pp["X0"] + pp["V"] * t).T  # 1 x Nv
+        Xons = (pp["X0"] + pp["V"] * t_on).T
         Um = ca.reshape(U, nu, Nv)
         loads = self.vehicle_loads.map(Nv, "serial")
         rates = self.vehicle_rates.map(Nv, "serial")
-        Qall, Upart = loads(Xv, Xcs, qm, qdm, Um, gpm)
+        Qall, Upart = loads(Xv, Xcs, Xons, qm, qdm, Um, gpm)
         if nm > 0:
             qddm = ca.sum2(Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
         else:
             qddm = ca.MX(0, 1)
-        Xdot = rates(Xv, Xcs, qm, qdm, qddm, Upart, gpm)
-        Y = self.vehicle_outputs.map(Nv, "serial")(Xv, Xcs, qm, qdm, qddm, Upart, gpm)
+        Xdot = rates(Xv, Xcs, Xons, qm, qdm, qddm, Upart, gpm)
+        Y = self.vehicle_outputs.map(Nv, "serial")(Xv, Xcs, Xons, qm, qdm, qddm, Upart, gpm)
         rhs_out = ca.vertcat(ca.vec(Xdot), qdm, qddm)
-        self.rhs = ca.Function("coupled_rhs", [X, t, U, P], [rhs_out], ["X", "t", "U", "P"], ["Xdot"])
-        self.record = ca.Function("coupled_record", [X, t, U, P], [ca.vec(Y), ca.vertcat(qm, qddm)],
+        rhs_on = ca.Function("coupled_rhs_on", [X, t, t_on, U, P], [rhs_out], ["X", "t", "t_on", "U", "P"], ["Xdot"])
+        rec_on = ca.Function("coupled_record_on", [X, t, t_on, U, P], [ca.vec(Y), ca.vertcat(qm, qddm)],
+                             ["X", "t", "t_on", "U", "P"], ["Y", "G"])
+        self.rhs = ca.Function("coupled_rhs", [X, t, U, P], [rhs_on(X, t, t, U, P)], ["X", "t", "U", "P"], ["Xdot"])
+        self.record = ca.Function("coupled_record", [X, t, U, P], rec_on(X, t, t, U, P),
                                   ["X", "t", "U", "P"], ["Y", "G"])
         # ---- one RK4 step
         U0, Uh, U1 = (ca.MX.sym(n, nu * Nv) for n in ("U0", "Uh", "U1"))
         h = ca.MX.sym("h")
-        k1 = self.rhs(X, t, U0, P)
-        k2 = self.rhs(X + 0.5 * h * k1, t + 0.5 * h, Uh, P)
-        k3 = self.rhs(X + 0.5 * h * k2, t + 0.5 * h, Uh, P)
-        k4 = self.rhs(X + h * k3, t + h, U1, P)
+        # every stage decides "on a span" at mid-step: with the support crossings made step
+        # boundaries (simulate.Simulation._substeps) the right-hand side is then smooth over
+        # each step, and a crossing that falls exactly on a step start is on the right side
+        tm = t + 0.5 * h
+        k1 = rhs_on(X, t, tm, U0, P)
+        k2 = rhs_on(X + 0.5 * h * k1, tm, tm, Uh, P)
+        k3 = rhs_on(X + 0.5 * h * k2, tm, tm, Uh, P)
+        k4 = rhs_on(X + h * k3, t + h, tm, U1, P)
         Xn = X + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
-        Y0, G0 = self.record(X, t, U0, P)
+        Y0, G0 = rec_on(X, t, tm, U0, P)
         self.step = ca.Function("coupled_step", [X, t, h, U0, Uh, U1, P], [Xn, Y0, G0],
                                 ["X", "t", "h", "U0", "Uh", "U1", "P"], ["Xn", "Y", "G"])
         if self.step.has_free():

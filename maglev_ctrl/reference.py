@@ -41,16 +41,15 @@ def run_cvodes(sim) -> SimulationResult:
     else:
         U_t = ca.DM.zeros(U_half.shape[0], 1)
     ode = cm.rhs(X, t, U_t, P)
-    grid = h * np.arange(N + 1)
+    grid = h * np.arange(N)  # the states at the start of every step (the grid includes t0: x0 itself)
     opts = {"reltol": sc.cvodes_rtol, "abstol": sc.cvodes_rtol * 1e-4, "max_num_steps": 10 ** 7}
     F = ca.integrator("coupled_cvodes", "cvodes", {"x": X, "t": t, "ode": ode}, 0.0, grid, opts)
     t1 = _time.perf_counter()
     if sim.progress:
         print(f"maglev_ctrl: CVODES reference run over {N * h:.3f} s ...", file=sys.stderr, flush=True)
-    Xg = F(x0=np.zeros(cm.n_state))["xf"].full()  # (n_state, N+1)
-    Xs = np.hstack([np.zeros((cm.n_state, 1)), Xg])[:, :N]  # states at the start of each step
+    Xs = F(x0=np.zeros(cm.n_state))["xf"].full()  # (n_state, N)
     rec = cm.record.map(N)
-    Y, G = rec(Xs, grid[None, :N], U_half[:, 0:-1:2][:, :N], P)
+    Y, G = rec(Xs, grid[None, :], U_half[:, 0:-1:2][:, :N], P)
     Y, G = Y.full(), G.full()
     t2 = _time.perf_counter()
     every = sc.record_every

@@ -467,26 +467,38 @@ class Simulation:
                 X0pos = np.full(K, far)
                 X0pos[:len(act)] = self.X0[list(act)]
                 P = cm.parameter_vector(sc.speed, X0pos, self.modal)
-                n = n0s
-                while n < n1s:
-                    k = min(CHUNK, n1s - n)
-                    tt = (n + np.arange(CHUNK)) * h
-                    hh = np.where(np.arange(CHUNK) < k, h, 0.0)[None, :]  # padded steps have h = 0
-                    Ua = self.inputs(n * h + 0.5 * h * np.arange(2 * CHUNK + 1), act)
+                ts, hs, on_grid = self._substeps(n0s, n1s, act)
+                j = 0
+                while j < len(ts):
+                    k = min(CHUNK, len(ts) - j)
+                    tt = np.zeros(CHUNK)
+                    hh = np.zeros((1, CHUNK))  # padded steps have h = 0
+                    tt[:k], hh[0, :k] = ts[j:j + k], hs[j:j + k]
+                    tt[k:] = ts[j + k - 1] + hs[j + k - 1]
+                    t_in = np.empty(2 * CHUNK + 1)
+                    t_in[0:-1:2], t_in[1::2], t_in[-1] = tt, tt + 0.5 * hh[0], tt[-1] + hh[0, -1]
+                    t_in[2:-1:2] = tt[1:]
+                    Ua = self.inputs(t_in, act)
                     Uf = np.zeros((m.n_inputs * K, Ua.shape[1]))
                     Uf[:Ua.shape[0]] = Ua
                     Xin = np.concatenate([*(xv[i] for i in act), np.zeros(nx * (K - len(act))), q, qd])
                     Xe, Y, G = chunk_c(Xin, tt[None, :], hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2], P)
-                    Xe, Y, G = Xe.full().ravel(), Y.full()[:, :k], G.full()[:, :k]
+                    keep_cols = np.flatnonzero(on_grid[j:j + k])
+                    Xe, Y, G = Xe.full().ravel(), Y.full()[:, keep_cols], G.full()[:, keep_cols]
+                    n = int(round(ts[j + keep_cols[0]] / h)) if len(keep_cols) else None
+                    if n is not None:
+                        for s_, i in enumerate(act):
+                            store_vehicle(i, n, Y[s_ * n_rec:(s_ + 1) * n_rec])
+                        store_girder(n, G[:nm], G[nm:])
+                    q, qd = Xe[nx * K:nx * K + nm], Xe[nx * K + nm:]
                     for s_, i in enumerate(act):
                         xv[i] = Xe[s_ * nx:(s_ + 1) * nx]
-                        store_vehicle(i, n, Y[s_ * n_rec:(s_ + 1) * n_rec])
-                        done_v[i] = n + k
-                    q, qd = Xe[nx * K:nx * K + nm], Xe[nx * K + nm:]
-                    store_girder(n, G[:nm], G[nm:])
-                    n_girder = n + k
-                    progress(k * (1 + len(act)))
-                    n += k
+                    j += k
+                    n_next = n1s if j >= len(ts) else int(round(ts[j] / h)) + (0 if on_grid[j] else 1)
+                    for i in act:
+                        done_v[i] = n_next
+                    progress((n_next - n_girder) * (1 + len(act)))
+                    n_girder = n_next
             for i in range(Nv):
                 ground_run(i, N)
             girder_free(N)
@@ -513,6 +525,42 @@ class Simulation:
         summary = self._summary(stats, messages)
         return SimulationResult(time, channels, summary, sc.to_dict(), self.p.to_dict(), __version__, complete,
                                 messages, {"build_s": t_build, "run_s": t_run})
+
+    # ------------------------------------------------------------ support crossings
+    def crossing_times(self, vehicles: Sequence[int]) -> np.ndarray:
+        """Times at which a magnet or sensor of the given vehicles passes a span end.
+
+        There the deflected girder's slope jumps from phi'(0) q to 0, so the sensors' rail
+        velocity input jumps and the magnets' rail displacement has a kink: the right-hand
+        side is not smooth in time.  A fixed step that straddles such an instant would be
+        only first-order accurate, with an error that depends on where the instant falls
+        within the step."""
+        if not self.layout:
+            return np.zeros(0)
+        ends = np.unique(np.concatenate([self.layout.span_starts,
+                                         [self.layout.span_end(s) for s in range(self.layout.n_spans)]]))
+        offs = np.unique(np.round(np.concatenate([self.iface.magnet_x, self.iface.sensor_x]), 12))
+        X0 = self.X0[list(vehicles)]
+        t = (ends[:, None, None] - X0[None, :, None] - offs[None, None, :]) / self.sc.speed
+        return np.unique(t.ravel())
+
+    def _substeps(self, n0: int, n1: int, vehicles: Sequence[int]):
+        """Step start times and lengths of the coupled interval [n0 h, n1 h): the uniform grid
+        with every support crossing made a step boundary (the step that contains it is split
+        in two), so RK4 keeps its order there.  ``on_grid`` marks the starts on the uniform
+        grid, the only ones recorded."""
+        h = self.sc.dt_s
+        grid = np.arange(n0, n1) * h
+        tc = self.crossing_times(vehicles)
+        k = np.floor(tc / h + 1e-12).astype(np.int64)
+        frac = tc / h - k
+        tc = tc[(k >= n0) & (k < n1) & (frac > 1e-9) & (frac < 1 - 1e-9)]
+        ts = np.concatenate([grid, tc])
+        on_grid = np.concatenate([np.ones(len(grid), bool), np.zeros(len(tc), bool)])
+        order = np.argsort(ts, kind="stable")
+        ts, on_grid = ts[order], on_grid[order]
+        hs = np.diff(np.append(ts, n1 * h))
+        return ts, hs, on_grid
 
     # ------------------------------------------------------------ girder free vibration
     def _free_vibration(self, q0, v0, tau):

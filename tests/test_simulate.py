@@ -1,0 +1,349 @@
+"""The coupled vehicle-girder time simulation: equilibrium, convergence, the adaptive
+reference path, the paper's base-case values, multi-vehicle bookkeeping, exports and the
+errors reported before a run starts."""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from maglev_ctrl.coupling import GroundSolver
+from maglev_ctrl.guideway import point_load_static_response
+from maglev_ctrl.params import ParameterError, default_params
+from maglev_ctrl.results import SimulationResult
+from maglev_ctrl.scenario import load_scenario
+from maglev_ctrl.simulate import Simulation, SimulationError, rk4_step_limit, run
+
+SHORT = {"scenario.layout.run_in_m": 10.0, "scenario.layout.run_out_m": 5.0}
+
+
+def scen(**kw):
+    ov = dict(SHORT)
+    ov.update({f"scenario.{k}": v for k, v in kw.items()})
+    return load_scenario(overrides=ov)
+
+
+@pytest.fixture(scope="module")
+def base():
+    """The paper's base case (3D, 300 km/h, one vehicle, 25 m span, normal irregularity)."""
+    return run(progress=False)
+
+
+@pytest.fixture(scope="module")
+def base2d():
+    return run(load_scenario(overrides={"scenario.model": "2d"}), progress=False)
+
+
+# --------------------------------------------------------------------------- paper values
+def test_base_case_impact_factors_paper(base):
+    """Sec. 5.1: impact factors of deflection and moment both about 0.25 (+-0.05)."""
+    s = base.summary
+    assert abs(s["impact_factor_deflection"] - 0.25) <= 0.05
+    assert abs(s["impact_factor_moment"] - 0.25) <= 0.05
+    assert s["physically_valid"]
+    assert base.complete
+
+
+def test_2d_and_3d_midspan_deflection_agree(base, base2d):
+    """Sec. 5.1: the 2D and 3D models give nearly the same girder response (within 5 %)."""
+    a = base.summary["girder_midspan_deflection_max_m"]
+    b = base2d.summary["girder_midspan_deflection_max_m"]
+    assert abs(a / b - 1) < 0.05
+
+
+def test_quasi_static_channel_is_the_influence_line(base):
+    """The static reference channel equals the closed-form simply supported beam
+    deflection under the static magnet forces at their current positions (10 modes:
+    within 0.5 % of the peak)."""
+    sim = Simulation(load_scenario(), progress=False)
+    t = base.time
+    pr = sim.layout.spans[0]
+    x0 = float(sim.layout.span_starts[0])
+    f = sim.iface
+    pos = sim.X0[0] + f.magnet_x[:, None] + sim.sc.speed * t[None, :] - x0
+    exact = np.array([float(point_load_static_response(pr, pos[:, k], f.magnet_weight, pr.length / 2)[0][0])
+                      if np.any((pos[:, k] > 0) & (pos[:, k] < pr.length)) else 0.0
+                      for k in range(0, len(t), 50)])
+    got = base["span1.mid.static_deflection"][::50]
+    assert np.max(np.abs(got - exact)) < 5e-3 * np.max(exact)
+    # the static magnet forces carry the whole vehicle
+    p = default_params()
+    W = (p["vehicle.cabin.mass"] + p["vehicle.n_bogies"] * p["vehicle.bogie.mass"]) * p["vehicle.gravity"]
+    assert f.magnet_weight.sum() == pytest.approx(W, rel=1e-12)
+
+
+def test_summaries_are_consistent_with_channels(base):
+    s = base.summary
+    mid = base["span1.mid.deflection"]
+    assert s["girder_midspan_deflection_max_m"] == pytest.approx(mid.max(), rel=1e-12)
+    gaps = np.array([base[n] for n in base.names(".gap") if ".sensor" in n])
+    assert s["gap_deviation_max_m"] == pytest.approx(np.abs(gaps).max(), rel=1e-12)
+    z_o = default_params()["vehicle.magnet.nominal_gap"]
+    assert s["gap_min_m"] == pytest.approx(z_o + gaps.min(), rel=1e-12)
+    assert s["impact_factor_deflection"] == pytest.approx(
+        mid.max() / base["span1.mid.static_deflection"].max() - 1, rel=1e-9)
+    assert set(base.units.values()) <= {"m", "A", "N", "m/s^2", "rad/s^2", "N*m", "rad"}
+
+
+# --------------------------------------------------------------------------- equilibrium
+def test_static_equilibrium_on_a_span():
+    """A levitated vehicle at rest on the span (V = 0 in the coupled right-hand side):
+    the magnets carry exactly the vehicle's weight, and the girder's deflection is the
+    beam's static deflection under those magnet forces."""
+    sim = Simulation(scen(**{"irregularity.grade": "none"}), progress=False)
+    cm = sim.coupled_model()
+    x_mid = float(sim.layout.span_starts[0] + sim.layout.spans[0].length / 2)
+    P = cm.parameter_vector(0.0, [x_mid], sim.modal)
+    X = ca.SX.sym("X", cm.n_state)
+    f = ca.Function("f", [X], [cm.rhs(X, 0.0, np.zeros(cm.nu), P)])
+    J = np.array(ca.Function("J", [X], [ca.jacobian(f(X), X)])(np.zeros(cm.n_state)))
+    r0 = np.array(f(np.zeros(cm.n_state))).ravel()
+    Xs = np.linalg.solve(J, -r0)
+    assert np.max(np.abs(J @ Xs + r0)) < 1e-8 * np.max(np.abs(r0))
+    nx, nm = cm.nx, cm.nm
+    xv, q = Xs[:nx], Xs[nx:nx + nm]
+    Q, u = cm.vehicle_loads(xv, x_mid, x_mid, q, np.zeros(nm), np.zeros(cm.nu), ca.vertcat(0.0, *[
+        sim.modal[k] for k in ("start", "length", "c_bend", "c_tors", "H_g")]))
+    m = sim.model
+    Fz = sim.iface.magnet_weight + m.C[sim.iface.out_force_z] @ xv + m.D[sim.iface.out_force_z] @ np.array(u).ravel()
+    p = m.params
+    weight = p["vehicle.gravity"] * (p["vehicle.cabin.mass"] + p["vehicle.n_bogies"] * p["vehicle.bogie.mass"])
+    assert Fz.sum() == pytest.approx(weight, rel=1e-9)
+    # girder: the 10 vertical modes under these forces against the closed-form beam
+    pr = sim.layout.spans[0]
+    x_local = x_mid + sim.iface.magnet_x - float(sim.layout.span_starts[0])
+    w_exact = float(point_load_static_response(pr, x_local, Fz, pr.length / 2)[0][0])
+    phi, _, _ = sim.layout.shapes(np.array([x_mid]), "vertical")
+    w_modal = float(phi[0] @ q[:phi.shape[1]])
+    assert w_modal == pytest.approx(w_exact, rel=3e-3)
+    # lateral: no lateral load at rest, so no lateral deflection and no twist
+    assert np.max(np.abs(q[phi.shape[1]:])) < 1e-12
+
+
+def test_one_kinematic_map_for_gaps_and_loads():
+    """The modal loads are the transpose of the map that gives the rails' motion at the
+    magnets: dQ/dx_vehicle = (d u_magnets / d q)^T (dF/dx_vehicle), vertical and lateral
+    (action = -reaction at every magnet, through one matrix)."""
+    sim = Simulation(scen(**{"irregularity.grade": "none"}), progress=False)
+    cm = sim.coupled_model()
+    f = sim.iface
+    xs = ca.SX.sym("x", cm.nx)
+    q = ca.SX.sym("q", cm.nm)
+    x_at = float(sim.layout.span_starts[0] + 7.3)
+    gp = ca.vertcat(0.0, *[sim.modal[k] for k in ("start", "length", "c_bend", "c_tors", "H_g")])
+    Q, u = cm.vehicle_loads(xs, x_at, x_at, q, np.zeros(cm.nm), np.zeros(cm.nu), gp)
+    dQdx = np.array(ca.Function("a", [xs, q], [ca.jacobian(Q, xs)])(0, 0))
+    mag_rows = list(f.in_mag_z) + list(f.in_mag_y)
+    G = np.array(ca.Function("b", [xs, q], [ca.jacobian(u[mag_rows], q)])(0, 0))
+    Cf = sim.model.C[list(f.out_force_z) + list(f.out_force_y)]
+    assert np.abs(G).max() > 1e-3 and np.abs(dQdx).max() > 0  # mass-normalised shapes: phi ~ sqrt(2 / (m L))
+    np.testing.assert_allclose(dQdx, G.T @ Cf, atol=1e-9 * np.abs(dQdx).max())
+
+
+# --------------------------------------------------------------------------- convergence
+@pytest.fixture(scope="module")
+def short_runs():
+    out = {}
+    for dt in (0.0005, 0.00025):
+        out[dt] = run(scen(dt_s=dt), progress=False)
+    return out
+
+
+@pytest.mark.parametrize("key", ["girder_midspan_deflection_max_m", "girder_midspan_acceleration_max_ms2",
+                                 "gap_deviation_max_m", "current_deviation_max_A", "cabin_acceleration_max_ms2",
+                                 "impact_factor_moment"])
+def test_dt_convergence(short_runs, key):
+    """Peak responses at dt and dt/2 agree within 1 % (normal irregularity, 300 km/h)."""
+    a, b = short_runs[0.0005].summary[key], short_runs[0.00025].summary[key]
+    assert abs(a / b - 1) < 0.01
+
+
+def test_dt_halving_histories_converge(short_runs):
+    """The histories on the common grid agree to well below 1 % of their peak."""
+    a, b = short_runs[0.0005], short_runs[0.00025]
+    for ch in ("span1.mid.deflection", "vehicle1.bogie1.sensor1.gap", "vehicle1.cabin.acc_z"):
+        n = len(a[ch])
+        d = np.abs(a[ch] - b[ch][::2][:n]).max() / np.abs(b[ch]).max()
+        assert d < 0.01, ch
+
+
+def test_fourth_order_convergence_through_support_crossings():
+    """Every support crossing of a magnet or sensor is a step boundary and each step
+    decides "on a span" at its middle, so RK4 keeps its order across entry and exit:
+    halving dt divides the history error by about 16 (no irregularity, so that the only
+    non-smooth events are the crossings; 2D model)."""
+    sc = scen(model="2d", **{"irregularity.grade": "none", "output.vehicle_channels": ["gaps", "cabin"]})
+    r = {dt: run(sc.replace(dt_s=dt), progress=False) for dt in (0.0005, 0.00025, 0.000125)}
+    for ch in ("span1.mid.deflection", "vehicle1.bogie1.sensor1.gap", "vehicle1.cabin.acc_z"):
+        a, b, c = r[0.0005][ch], r[0.00025][ch][::2], r[0.000125][ch][::4]
+        n = len(a)
+        e1, e2 = np.abs(a - b[:n]).max(), np.abs(b[:n] - c[:n]).max()
+        assert e1 / e2 > 10, (ch, e1, e2)
+        assert e1 < 1e-5 * np.abs(c).max()
+
+
+def test_rk4_matches_adaptive_cvodes():
+    """The compiled fixed-step path against the CVODES reference path (whole coupled
+    system at once, adaptive, rtol 1e-8) on the 2D model over the span: peaks within
+    0.5 %, histories within 1 % of their peak."""
+    sc = scen(model="2d", **{"irregularity.grade": "normal", "output.vehicle_channels": ["gaps", "cabin"]})
+    a = run(sc, progress=False)
+    b = run(sc.replace(integrator="cvodes"), progress=False)
+    for key in ("girder_midspan_deflection_max_m", "gap_deviation_max_m", "cabin_acceleration_max_ms2",
+                "girder_midspan_acceleration_max_ms2"):
+        assert abs(a.summary[key] / b.summary[key] - 1) < 0.005, key
+    for ch in ("span1.mid.deflection", "span1.quarter.bending_moment", "vehicle1.bogie1.sensor1.gap"):
+        assert np.abs(a[ch] - b[ch]).max() < 0.01 * np.abs(b[ch]).max(), ch
+
+
+def test_ground_solver_equals_compiled_step():
+    """On the ground the exact discrete RK4 map (modal coordinates) and the compiled
+    coupled RK4 step (vehicle far from any span) give the same trajectory."""
+    sim = Simulation(scen(), progress=False)
+    cm = sim.coupled_model()
+    n = 400
+    h = sim.sc.dt_s
+    U = sim.inputs(0.5 * h * np.arange(2 * n + 1))
+    g = GroundSolver(sim.model, h, cm.rec_rows)
+    x_end, Y = g.run(np.zeros(cm.nx), U[:, 0:-1:2], U[:, 1::2], U[:, 2::2])
+    ch = cm.chunk(n)
+    P = cm.parameter_vector(sim.sc.speed, [-1e7], sim.modal)
+    X0 = np.zeros(cm.n_state)
+    Xe, Y2, _ = ch(X0, h * np.arange(n)[None, :], np.full((1, n), h), U[:, 0:-1:2], U[:, 1::2], U[:, 2::2], P)
+    assert np.abs(Y).max() > 0
+    np.testing.assert_allclose(np.array(Y2), Y, atol=1e-9 * np.abs(Y).max())
+    np.testing.assert_allclose(np.array(Xe).ravel()[:cm.nx], x_end, atol=1e-9 * np.abs(x_end).max())
+
+
+def test_uncompiled_path_gives_the_same_result():
+    sc = scen(model="2d", **{"output.vehicle_channels": ["gaps"]})
+    a = Simulation(sc, progress=False, compiled=True).run()
+    b = Simulation(sc, progress=False, compiled=False).run()
+    for ch in ("span1.mid.deflection", "vehicle1.bogie1.sensor1.gap"):
+        np.testing.assert_allclose(a[ch], b[ch], rtol=0, atol=1e-10 * np.abs(a[ch]).max())
+
+
+# --------------------------------------------------------------------------- trains
+def test_train_on_rigid_track_is_time_invariant():
+    """On a rigid track every vehicle sees the same profile: vehicle 2 repeats vehicle 1
+    exactly, delayed by d_v / V (chosen as a whole number of steps)."""
+    V = 300 / 3.6
+    sc = scen(n_vehicles=3, vehicle_spacing_m=300 * V * 0.0005, **{"layout.rigid_track": True,
+              "layout.run_in_m": 80.0, "output.vehicle_channels": ["gaps", "cabin"]})
+    r = run(sc, progress=False)
+    for ch in ("bogie1.sensor1.gap", "cabin.acc_z"):
+        a, b, c = (r[f"vehicle{i}.{ch}"] for i in (1, 2, 3))
+        assert np.abs(a).max() > 0
+        np.testing.assert_allclose(b[300:], a[:-300], atol=1e-9 * np.abs(a).max())
+        np.testing.assert_allclose(c[600:], a[:-600], atol=1e-9 * np.abs(a).max())
+
+
+def test_two_vehicles_load_the_girder_by_superposition_when_light():
+    """Two vehicles 30 m apart: when one is centred on the 25 m span the other is off it,
+    so the static midspan peak equals the one-vehicle peak; and vehicle 1 is not affected
+    by vehicle 2 until vehicle 2 reaches the span (the girder is their only link)."""
+    one = run(scen(**{"irregularity.grade": "none", "output.vehicle_channels": ["gaps"]}), progress=False)
+    two = run(scen(n_vehicles=2, vehicle_spacing_m=30.0, **{"irregularity.grade": "none",
+                                                              "output.vehicle_channels": ["gaps"]}), progress=False)
+    s1, s2 = one["span1.mid.static_deflection"], two["span1.mid.static_deflection"]
+    assert s2.max() == pytest.approx(s1.max(), rel=1e-12)
+    n = np.searchsorted(two["vehicle2.position"], 10.0 - 1.0)  # 1 m before its first sensor is on the span
+    assert 400 < n < len(one.time)
+    np.testing.assert_allclose(two["vehicle1.bogie1.sensor1.gap"][:n], one["vehicle1.bogie1.sensor1.gap"][:n],
+                               atol=1e-12)
+
+
+# --------------------------------------------------------------------------- results
+def test_interrupted_run_keeps_the_finished_part():
+    sim = Simulation(scen(**{"output.vehicle_channels": ["gaps"]}), progress=False)
+    calls = [0]
+
+    def stop(frac):
+        calls[0] += 1
+        if frac > 0.4:
+            raise KeyboardInterrupt
+
+    r = sim.run(on_progress=stop)
+    assert not r.complete and "interrupted" in r.messages[0]
+    assert 0 < len(r.time) < sim.n_steps
+    assert np.abs(r["vehicle1.bogie1.sensor1.gap"]).max() > 0
+
+
+def test_exports_round_trip(base, tmp_path):
+    df = base.to_pandas()
+    assert df.shape == (len(base.time), len(base.channels))
+    assert df.attrs["units"]["span1.mid.deflection"] == "m"
+    p = base.to_npz(tmp_path / "r.npz")
+    r2 = SimulationResult.from_npz(p)
+    np.testing.assert_array_equal(r2["span1.mid.deflection"], base["span1.mid.deflection"])
+    assert r2.params["vehicle.cabin.mass"] == base.params["vehicle.cabin.mass"]
+    assert r2.version == base.version
+    c = base.to_csv(tmp_path / "r.csv")
+    lines = c.read_text().splitlines()
+    assert lines[0].startswith("# maglev_ctrl") and "span1.mid.deflection [m]" in lines[2]
+    data = np.loadtxt(c, delimiter=",", skiprows=3)
+    assert data.shape == (len(base.time), len(base.channels) + 1)
+    fig = base.plot()
+    assert len(fig.axes) == 6
+
+
+def test_record_every_decimates_but_summaries_use_every_step(base):
+    r = run(load_scenario(overrides={"scenario.output.record_every": 10}), progress=False)
+    assert len(r.time) == math.ceil(len(base.time) / 10)
+    np.testing.assert_array_equal(r["span1.mid.deflection"], base["span1.mid.deflection"][::10])
+    assert r.summary["girder_midspan_deflection_max_m"] == base.summary["girder_midspan_deflection_max_m"]
+
+
+# --------------------------------------------------------------------------- bad input
+def test_negative_speed():
+    with pytest.raises(ParameterError, match=r"scenario.speed_kmh.*-10.*> 0"):
+        load_scenario(overrides={"scenario.speed_kmh": -10.0})
+
+
+def test_zero_spans():
+    with pytest.raises(ParameterError, match=r"scenario.layout.n_spans.*0.*at least 1"):
+        load_scenario(overrides={"scenario.layout.n_spans": 0})
+
+
+def test_dt_above_rk4_limit():
+    with pytest.raises(SimulationError, match=r"scenario.dt_s.*0.002.*stability limit"):
+        Simulation(scen(dt_s=0.002), progress=False)
+
+
+def test_rk4_limit_is_the_stability_boundary():
+    lam = np.array([-1.0 + 0j, -10 + 30j])
+    h = rk4_step_limit(lam)
+    gain = lambda z: abs(1 + z + z * z / 2 + z ** 3 / 6 + z ** 4 / 24)
+    assert max(gain(l * h) for l in lam) <= 1 + 1e-9
+    assert max(gain(l * h * 1.001) for l in lam) > 1
+    assert rk4_step_limit(np.array([-1.0])) == pytest.approx(2.785293563, rel=1e-6)
+
+
+def test_overlapping_vehicles():
+    with pytest.raises(SimulationError, match=r"vehicle_spacing_m.*10.0.*overlap"):
+        Simulation(scen(n_vehicles=2, vehicle_spacing_m=10.0), progress=False)
+
+
+def test_unstable_controller():
+    p = default_params().with_overrides({"controller.k1": -2.0e4})
+    with pytest.raises(SimulationError, match=r"unstable.*spectral abscissa"):
+        Simulation(scen(), p, progress=False)
+
+
+def test_unknown_vehicle_channel():
+    with pytest.raises(ParameterError, match=r"vehicle_channels.*'bogie9.gap'"):
+        Simulation(scen(**{"output.vehicle_channels": ["bogie9.gap"]}), progress=False)
+
+
+def test_gap_contact_is_flagged(base):
+    """A run whose gap reaches zero is marked physically invalid with time and place:
+    here a very soft girder (E / 50) at 300 km/h."""
+    p = default_params().with_overrides({"guideway.elastic_modulus": default_params()["guideway.elastic_modulus"] / 50})
+    r = run(scen(**{"output.vehicle_channels": ["gaps"]}), p, progress=False)
+    if r.summary["gap_min_m"] > 0 and r.summary["gap_max_m"] < 0.016:
+        pytest.fail(f"expected the soft girder to break the gap limits, got {r.summary['gap_min_m']}")
+    assert r.summary["physically_valid"] is False
+    assert any("physically invalid" in m and "t = " in m and "position" in m for m in r.messages)
