@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from .params import ParameterError, load_params
+from .simulate import SimulationError
 
 
 def _jsonable(obj):
@@ -70,6 +71,62 @@ def cmd_stability(args) -> int:
     return 0 if report.stable else 1
 
 
+def _split_sets(items: list[str]) -> tuple[list[str], list[str]]:
+    """``--set`` values of scenario keys (``scenario.*``) and of parameters (the rest)."""
+    sc, par = [], []
+    for it in items:
+        (sc if it.strip().startswith("scenario.") else par).append(it)
+    return sc, par
+
+
+def cmd_simulate(args) -> int:
+    from .results import _jsonable as jsonable
+    from .scenario import load_scenario
+    from .simulate import Simulation
+
+    sc_sets, par_sets = _split_sets(args.set)
+    sc = load_scenario(args.scenario, sc_sets)
+    p = load_params(args.params, par_sets)
+    progress = not args.quiet and (args.progress or sys.stderr.isatty())
+    sim = Simulation(sc, p, progress=progress)  # every check runs here, before any long work
+    res = sim.run()
+    files = {}
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        files["npz"] = str(res.to_npz(out / "result.npz"))
+        if not args.no_csv:
+            files["csv"] = str(res.to_csv(out / "result.csv"))
+        with open(out / "summary.json", "w") as fh:
+            json.dump(jsonable({"summary": res.summary, "complete": res.complete, "messages": res.messages,
+                                "version": res.version, "scenario": res.scenario}), fh, indent=1)
+        files["summary"] = str(out / "summary.json")
+        if res.complete and len(res.time) > 1:
+            import matplotlib
+
+            matplotlib.use("Agg")
+            fig = res.plot()
+            fig.savefig(out / "time_histories.png", dpi=110)
+            files["figure"] = str(out / "time_histories.png")
+    if args.json:
+        print(json.dumps(jsonable({"summary": res.summary, "complete": res.complete, "messages": res.messages,
+                                   "files": files, "version": res.version, "timing_s": res.timing}), indent=1))
+    else:
+        print(f"{sc.model} vehicle(s): {sc.n_vehicles} at {sc.speed_kmh:g} km/h, {sim.n_steps} steps of "
+              f"{sc.dt_s:g} s ({res.timing.get('run_s', float('nan')):.2f} s run, "
+              f"{res.timing.get('build_s', float('nan')):.2f} s build)")
+        w = max(len(k) for k in res.summary)
+        for k, v in res.summary.items():
+            print(f"  {k:<{w}}  {v:.6g}" if isinstance(v, float) else f"  {k:<{w}}  {v}")
+        for m in res.messages:
+            print(f"note: {m}")
+        for kind, f in files.items():
+            print(f"wrote {kind}: {f}", file=sys.stderr)
+    if not res.complete:
+        return 130
+    return 0 if res.summary.get("physically_valid", True) else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -84,6 +141,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--plots", metavar="DIR", help="write pole map, margin chart and Bode plots (PNG) to DIR")
     sp.add_argument("--no-disk-margin", action="store_true", help="skip the multiloop disk margin (faster)")
     sp.set_defaults(func=cmd_stability)
+
+    sp = sub.add_parser("simulate", help="coupled vehicle-girder time simulation (default: the paper's base case)",
+                        description="Coupled time simulation of a scenario. --set takes scenario keys "
+                                    "(scenario.speed_kmh=250) and parameter keys (controller.k4=30000) alike. Exit "
+                                    "status: 0 done, 1 done but physically invalid (gap contact or gap >= 2 z_o), "
+                                    "2 bad input, 130 interrupted (the finished part is still written).")
+    sp.add_argument("scenario", nargs="?", default=None, metavar="SCENARIO.toml",
+                    help="scenario file (default: models/base_case.toml, the paper's base case)")
+    _add_param_options(sp)
+    sp.add_argument("--out", metavar="DIR", help="write result.npz, result.csv, summary.json and "
+                                                 "time_histories.png to DIR")
+    sp.add_argument("--no-csv", action="store_true", help="with --out: skip the CSV file (large for long runs)")
+    sp.add_argument("--json", action="store_true", help="print only a JSON document (summaries) on stdout")
+    sp.add_argument("--progress", action="store_true", help="show progress on stderr even when it is not a terminal")
+    sp.add_argument("--quiet", action="store_true", help="no progress output")
+    sp.set_defaults(func=cmd_simulate)
     return ap
 
 
@@ -92,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except ParameterError as exc:
+    except (ParameterError, SimulationError) as exc:
         print(f"maglev-ctrl: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
