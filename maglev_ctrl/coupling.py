@@ -215,6 +215,12 @@ def _span_weight(x_on: ca.SX, structure: ModalStructure, start, length, values) 
     return acc
 
 
+# Common-subexpression elimination: paired magnets (left/right at the same x) and the
+# sensors beside them share their mode-shape values; CSE evaluates each once (measured:
+# vehicle_loads 12121 -> 7191 instructions for the 3D vehicle).
+_SX_OPTS = {"cse": True}
+
+
 # --------------------------------------------------------------------------- coupled model
 def compiler_available() -> str | None:
     """The C compiler used for compiled simulation code, or None."""
@@ -366,7 +372,7 @@ class CoupledModel:
             g_acc = ca.SX.zeros(nu, 1)
         self.vehicle_loads = ca.Function(
             "vehicle_loads", [xv, Xc, Xon, q, qd, ui, gp], [Q, u], ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp"],
-            ["Q", "u"])
+            ["Q", "u"], _SX_OPTS)
         up = ca.SX.sym("u_part", nu)
         g_acc_f = ca.Function("g_acc", [Xc, Xon, q, qd, qdd, gp], [g_acc])
         uf = up + g_acc_f(Xc, Xon, q, qd, qdd, gp)
@@ -374,11 +380,11 @@ class CoupledModel:
         yrec = ca.mtimes(Crec, xv) + ca.mtimes(Drec, uf)
         self.vehicle_rates = ca.Function(
             "vehicle_rates", [xv, Xc, Xon, q, qd, qdd, up, gp], [xdot],
-            ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"], ["xdot"])
+            ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"], ["xdot"], _SX_OPTS)
         # the recorded outputs are needed once per step only, not at every RK4 stage
         self.vehicle_outputs = ca.Function(
             "vehicle_outputs", [xv, Xc, Xon, q, qd, qdd, up, gp], [yrec],
-            ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"], ["y"])
+            ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"], ["y"], _SX_OPTS)
         for f in (self.vehicle_loads, self.vehicle_rates, self.vehicle_outputs):
             if f.has_free():
                 raise RuntimeError(f"internal error: {f.name()} has free variables")
@@ -520,7 +526,7 @@ class GroundSolver:
         G0 = h / 6 * (B + h * AB + h ** 2 / 2 * A2B + h ** 3 / 4 * A3B)
         Gh = h / 6 * (4 * B + 2 * h * AB + h ** 2 / 2 * A2B)
         G1 = h / 6 * B
-        self.G0, self.Gh, self.G1 = G0, Gh, G1
+        self.G = np.hstack([G0, Gh, G1])  # real: one product with the stacked inputs
         self.V, self.Vinv, self.CV, self.D = Vm, Vinv, C @ Vm, D
         self.h = h
 
@@ -530,7 +536,7 @@ class GroundSolver:
         from scipy.signal import lfilter
 
         n = U0.shape[1]
-        W = self.Vinv @ (self.G0 @ U0 + self.Gh @ Uh + self.G1 @ U1)  # (nx, n) complex
+        W = self.Vinv @ (self.G @ np.vstack([U0, Uh, U1]))  # (nx, n) complex, modal
         z0 = self.Vinv @ x0
         # z_{k+1} = mu z_k + W_k for every mode: a first-order recursive filter per mode
         Znext = np.empty_like(W)

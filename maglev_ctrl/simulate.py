@@ -41,7 +41,8 @@ from .vehicle import VehicleModel, build_vehicle
 
 __all__ = ["run", "Simulation", "rk4_step_limit", "SimulationError"]
 
-CHUNK = 500
+CHUNK = 128  # steps per compiled call; a coupled segment's last call is padded with h = 0 steps
+GROUND_CHUNK = 2048
 
 
 class SimulationError(ValueError):
@@ -342,11 +343,18 @@ class Simulation:
         for n0, n1, _ in self.segments:  # outside them no magnet is on a span: the static response is 0
             on |= (t_all >= n0 * self.sc.dt_s - 1e-12) & (t_all < n1 * self.sc.dt_s - 1e-12)
         t = t_all[on]
-        pos = (self.X0[:, None, None] + f.magnet_x[None, :, None] + V * t[None, None, :]).ravel()
-        F = np.broadcast_to(f.magnet_weight[None, :, None], (len(self.X0), len(f.magnet_x), len(t))).ravel()
-        phi, _, _ = lay.shapes(pos, "vertical")
-        nz = phi.shape[1]
-        Qs = (phi * F[:, None]).reshape(len(self.X0) * len(f.magnet_x), len(t), nz).sum(axis=0)  # (T, nz)
+        # magnets at the same x (left and right, paired) load the vertical modes alike
+        offs, inv = np.unique(np.round(f.magnet_x, 12), return_inverse=True)
+        W = np.bincount(inv.ravel(), weights=f.magnet_weight, minlength=len(offs))
+        nz = self.structure.family_count(0)
+        Qs = np.zeros((len(t), nz))
+        for X0 in self.X0:
+            for xo, w in zip(offs, W):
+                pos = X0 + xo + V * t
+                sel = np.flatnonzero((pos >= lay.span_starts[0]) & (pos <= lay.span_end(lay.n_spans - 1)))
+                if len(sel):
+                    phi, _, _ = lay.shapes(pos[sel], "vertical")
+                    Qs[sel] += w * phi[:, :nz]
         om = self.modal["omega"][:nz]
         qs = Qs / om ** 2
         for s, frac, x, pr in self._girder_points():
@@ -438,7 +446,7 @@ class Simulation:
             """Vehicle i alone on the ground from its current step to n1."""
             while done_v[i] < n1:
                 n0 = done_v[i]
-                k = min(4 * CHUNK, n1 - n0)
+                k = min(GROUND_CHUNK, n1 - n0)
                 Uhalf = self.inputs(n0 * h + 0.5 * h * np.arange(2 * k + 1), [i])
                 xv[i], Y = ground.run(xv[i], Uhalf[:, 0:-1:2], Uhalf[:, 1::2], Uhalf[:, 2::2])
                 store_vehicle(i, n0, Y)

@@ -1,0 +1,81 @@
+"""Speed of the coupled time simulation, as ratios against baselines measured in the same
+run on the same machine.
+
+    python benchmarks/bench_simulate.py [--quick]
+
+Cases (3D vehicle, Table 1-5 parameters):
+
+1. the paper's base case (300 km/h, one vehicle, 300 m of track with one 25 m span,
+   7200 steps of 0.5 ms): compiled fast path, first run (includes building and compiling
+   when the code is not in the cache) and cached runs;
+2. the same steps through CasADi's virtual machine (no compiled code): ratio VM / compiled;
+3. a short span crossing (10 m + 25 m + 5 m) by the CVODES reference path against the
+   compiled fast path: ratio CVODES / fast;
+4. ten vehicles (d_v = 12.1 m) at 230 km/h over one 25 m span: wall time against the
+   simulated time (real-time factor, target > 1) and peak memory of the result.
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import sys
+import time
+
+from maglev_ctrl.scenario import load_scenario
+from maglev_ctrl.simulate import Simulation
+
+
+def timed(sim_factory, repeat: int) -> tuple[float, object]:
+    times, res = [], None
+    for _ in range(repeat):
+        sim = sim_factory()
+        t0 = time.perf_counter()
+        res = sim.run()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="fewer repetitions, no CVODES case")
+    a = ap.parse_args()
+    rep = 1 if a.quick else 3
+    base = load_scenario()
+    print(f"{'case':<52} {'wall s':>9} {'ratio':>9}")
+
+    t0 = time.perf_counter()
+    first = Simulation(base, progress=False).run()
+    t_first = time.perf_counter() - t0
+    t_fast, res = timed(lambda: Simulation(base, progress=False), rep)
+    print(f"{'base case, first run (build + compile if not cached)':<52} {t_first:9.3f}")
+    print(f"{'base case, compiled, cached (median)':<52} {t_fast:9.3f} {1.0:9.2f}")
+    print(f"{'  simulated time / wall time':<52} {'':9} {res.summary['simulated_time_s'] / t_fast:9.1f}")
+    t_vm, _ = timed(lambda: Simulation(base, progress=False, compiled=False), 1)
+    print(f"{'base case, CasADi virtual machine':<52} {t_vm:9.3f} {t_vm / t_fast:9.2f}")
+
+    if not a.quick:
+        short = load_scenario(overrides={"scenario.layout.run_in_m": 10.0, "scenario.layout.run_out_m": 5.0})
+        t_s, _ = timed(lambda: Simulation(short, progress=False), rep)
+        t_cv, _ = timed(lambda: Simulation(short.replace(integrator="cvodes"), progress=False), 1)
+        print(f"{'span crossing (40 m), compiled fast path':<52} {t_s:9.3f} {1.0:9.2f}")
+        print(f"{'span crossing (40 m), CVODES reference (rtol 1e-8)':<52} {t_cv:9.3f} {t_cv / t_s:9.2f}")
+
+    train = load_scenario(overrides={"scenario.n_vehicles": 10, "scenario.speed_kmh": 230.0,
+                                     "scenario.layout.run_in_m": 50.0, "scenario.layout.run_out_m": 25.0,
+                                     "scenario.output.vehicle_channels": ["cabin"]})
+    Simulation(train, progress=False).run()  # build and compile once
+    t_tr, r = timed(lambda: Simulation(train, progress=False), rep)
+    T = r.summary["simulated_time_s"]
+    print(f"{'10 vehicles, 230 km/h, one 25 m span (cached)':<52} {t_tr:9.3f}")
+    print(f"{'  simulated time / wall time (target > 1)':<52} {'':9} {T / t_tr:9.2f}")
+    nbytes = sum(v.nbytes for v in r.channels.values())
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"{'  result size MB / peak RSS MB of this process':<52} {nbytes / 2**20:9.1f} {rss:9.0f}")
+    del first
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
