@@ -20,7 +20,9 @@ from __future__ import annotations
 import argparse
 import resource
 import statistics
+import os
 import sys
+import tempfile
 import time
 
 from maglev_ctrl.scenario import load_scenario
@@ -45,11 +47,18 @@ def main() -> int:
     base = load_scenario()
     print(f"{'case':<52} {'wall s':>9} {'ratio':>9}")
 
-    t0 = time.perf_counter()
-    first = Simulation(base, progress=False).run()
-    t_first = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as empty:  # an empty code cache: build and compile from scratch
+        old = os.environ.get("MAGLEV_CTRL_CACHE")
+        os.environ["MAGLEV_CTRL_CACHE"] = empty
+        t0 = time.perf_counter()
+        first = Simulation(base, progress=False).run()
+        t_first = time.perf_counter() - t0
+        if old is None:
+            del os.environ["MAGLEV_CTRL_CACHE"]
+        else:
+            os.environ["MAGLEV_CTRL_CACHE"] = old
     t_fast, res = timed(lambda: Simulation(base, progress=False), rep)
-    print(f"{'base case, first run (build + compile if not cached)':<52} {t_first:9.3f}")
+    print(f"{'base case, first run (build + compile, empty cache)':<52} {t_first:9.3f}")
     print(f"{'base case, compiled, cached (median)':<52} {t_fast:9.3f} {1.0:9.2f}")
     print(f"{'  simulated time / wall time':<52} {'':9} {res.summary['simulated_time_s'] / t_fast:9.1f}")
     t_vm, _ = timed(lambda: Simulation(base, progress=False, compiled=False), 1)

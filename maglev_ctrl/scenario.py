@@ -41,7 +41,7 @@ SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
     "layout.run_out_m": ("float", "nonnegative", "rigid ground after the last span, m"),
     "layout.rigid_track": ("bool", "", "true: no girder at all, the whole track is rigid ground"),
     "layout.span_overrides": ("list", "", "optional list (one table per span) of guideway.* keys that differ on "
-                              "that span, e.g. [{span_length = 30.26, elastic_modulus = 6.44e10}]"),
+                              "that span, e.g. [{span_length = 30.26}]"),
     "irregularity.grade": ("str:none|good|normal|poor", "", "irregularity grade (Sec. 3.2); 'none' for a smooth "
                            "track"),
     "irregularity.seed": ("int", "nonnegative", "random seed of the phases of Eq. (34b)"),
@@ -229,14 +229,23 @@ def default_scenario() -> Scenario:
     return load_scenario()
 
 
+def _toml_literal(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return f'"{v}"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_literal(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{k} = {_toml_literal(x)}" for k, x in v.items()) + "}"
+    return repr(v)
+
+
 def scenario_markdown() -> str:
+    """The README's scenario table (defaults written as TOML literals)."""
     sc = default_scenario()
     rows = ["| key | default | meaning |", "|---|---|---|"]
     for k, (_kind, _c, doc) in SCENARIO_KEYS.items():
-        v = getattr(sc, _FIELD_OF[k])
-        if isinstance(v, tuple):
-            v = "[" + ", ".join(repr(x) if isinstance(x, str) else f"{x}" for x in v) + "]"
-        rows.append(f"| `scenario.{k}` | {v!r} | {doc} |".replace("'[", "[").replace("]'", "]"))
+        v = _toml_literal(getattr(sc, _FIELD_OF[k]))
+        rows.append(f"| `scenario.{k}` | `{v}` | {doc.replace('|', '/')} |")
     return "\n".join(rows)
-
-

@@ -9,6 +9,7 @@ from pathlib import Path
 import pytest
 
 from maglev_ctrl.params import SCHEMA, schema_markdown
+from maglev_ctrl.scenario import SCENARIO_KEYS, scenario_markdown
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 START, END = "<!-- params-table:start -->", "<!-- params-table:end -->"
@@ -68,3 +69,22 @@ def test_every_schema_key_is_documented(text):
 
 def test_regeneration_command_in_readme_matches_the_test(text):
     assert REGENERATE in text, "the README's regeneration one-liner differs from the one this test prints"
+
+
+def test_scenario_table_is_the_generated_one(text):
+    a, b = "<!-- scenario-table:start -->", "<!-- scenario-table:end -->"
+    assert text.count(a) == 1 and text.count(b) == 1
+    inside = text[text.index(a) + len(a):text.index(b)]
+    assert inside == "\n" + scenario_markdown() + "\n", (
+        "the README scenario table is out of date; regenerate it with: python -c \"import pathlib, "
+        "maglev_ctrl.scenario as m; p = pathlib.Path('README.md'); t = p.read_text(); a, b = "
+        "'<!-- scenario-table:start -->', '<!-- scenario-table:end -->'; p.write_text(t[:t.index(a) + len(a)] "
+        "+ '\\n' + m.scenario_markdown() + '\\n' + t[t.index(b):])\"")
+    missing = [k for k in SCENARIO_KEYS if f"`scenario.{k}`" not in text]
+    assert not missing
+
+
+def test_quick_start_first_command_runs_the_base_case(text):
+    body = section(text, "Quick start")
+    first = [ln for ln in fenced_blocks(body)[0] if ln.strip()][0]
+    assert ".venv/bin/maglev-ctrl simulate" in first and ".toml" not in first and "--set" not in first
