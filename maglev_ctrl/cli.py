@@ -127,6 +127,36 @@ def cmd_simulate(args) -> int:
     return 0 if res.summary.get("physically_valid", True) else 1
 
 
+def cmd_resonance(args) -> int:
+    from . import resonance
+    from .scenario import load_scenario
+
+    sc_sets, par_sets = _split_sets(args.set)
+    sc = load_scenario(args.scenario, sc_sets)
+    p = load_params(args.params, par_sets)
+    rows = resonance.predict(sc, p, modes=range(1, args.modes + 1), i_max=args.i_max,
+                             speed_range_kmh=(0.0, args.max_speed_kmh))
+    lay_spans = []
+    from .simulate import _layout
+
+    lay = _layout(sc, p)
+    if lay is not None:
+        for s_, pr in enumerate(lay.spans):
+            r, met, i = resonance.cancellation(pr.length, sc.vehicle_spacing_m)
+            lay_spans.append({"span": s_ + 1, "span_length_m": pr.length, "span_over_spacing": r,
+                              "cancellation_eq45": met and sc.n_vehicles > 1, "nearest_i": i})
+    if args.json:
+        print(json.dumps(_jsonable({"scenario": {"n_vehicles": sc.n_vehicles, "vehicle_spacing_m":
+                                                 sc.vehicle_spacing_m, "n_spans": sc.n_spans},
+                                    "spans": lay_spans, "resonances": [r.to_dict() for r in rows]}), indent=1))
+    else:
+        print(resonance.table(rows) if rows else "no resonance applies (one vehicle on one span, or a rigid track)")
+        for d in lay_spans:
+            print(f"span {d['span']}: L_b / d_v = {d['span_over_spacing']:.3f} -> cancellation (Eq. 45) "
+                  f"{'met' if d['cancellation_eq45'] else 'not met'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -157,6 +187,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--progress", action="store_true", help="show progress on stderr even when it is not a terminal")
     sp.add_argument("--quiet", action="store_true", help="no progress output")
     sp.set_defaults(func=cmd_simulate)
+
+    sp = sub.add_parser("resonance", help="predicted girder and vehicle resonance speeds (Eqs. 45, 46, 49)")
+    sp.add_argument("scenario", nargs="?", default=None, metavar="SCENARIO.toml")
+    _add_param_options(sp)
+    sp.add_argument("--modes", type=int, default=3, help="girder modes per family (default 3)")
+    sp.add_argument("--i-max", type=int, default=5, help="largest sub-resonance index i of Eq. (46) (default 5)")
+    sp.add_argument("--max-speed-kmh", type=float, default=600.0, help="list speeds up to this (default 600)")
+    sp.add_argument("--json", action="store_true", help="print only a JSON document on stdout")
+    sp.set_defaults(func=cmd_resonance)
     return ap
 
 

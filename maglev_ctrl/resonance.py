@@ -1,0 +1,148 @@
+"""Analytic resonance predictor (Sec. 4.2 of the paper): at which speeds a girder or a
+vehicle is driven in resonance, before any time simulation.
+
+* Girder resonance by a train (Eq. 46): ``V = 3.6 f_n d_v / i`` km/h for girder mode n
+  (vertical or lateral) and i = 1, 2, ... (i > 1: sub-resonances).  The train loads the
+  girder with period d_v / V; resonance builds up when a multiple of that period equals a
+  period of the girder.
+* Cancellation (Eq. 45): when ``L_b / d_v = i - 0.5`` the free vibrations left by
+  successive vehicles cancel at the fundamental resonance, so no build-up occurs although
+  Eq. (46) holds.  The condition is stated for the first mode.
+* Vehicle resonance on a sequence of equal spans (Eq. 49): ``V = 3.6 f_v L_b`` for the
+  cabin's heave and pitch frequencies.
+
+Frequencies come from the models themselves: the girder's from its section data
+(Eq. 30), the cabin's from the linear closed-loop vehicle (eigenvalues with mode labels)
+and, for comparison, from the paper's closed forms.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Sequence
+
+from .guideway import GirderProperties
+from .params import ParameterError, Params, default_params
+
+__all__ = ["ResonanceRow", "girder_resonances", "cancellation", "vehicle_frequencies", "vehicle_resonances",
+           "predict", "CANCEL_TOL"]
+
+CANCEL_TOL = 0.02  # |L_b/d_v - (i - 0.5)| below this counts as meeting Eq. (45)
+
+
+@dataclass(frozen=True)
+class ResonanceRow:
+    """One predicted resonance (speeds in km/h, frequencies in Hz)."""
+
+    phenomenon: str        # "girder vertical", "girder lateral", "vehicle heave", "vehicle pitch"
+    mode: int              # girder mode number n (1 for vehicle rows)
+    i: int                 # sub-resonance index of Eq. (46) (1 for Eq. 49)
+    frequency_hz: float
+    speed_kmh: float
+    cancelled: bool | None  # Eq. (45) met (girder mode 1 only; None where it does not apply)
+    midspan_node: bool      # the mode has a node at midspan (seen at the quarter point only)
+    source: str             # which frequency: "girder model", "linear vehicle model", "paper closed form"
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def cancellation(span_length_m: float, spacing_m: float, tol: float = CANCEL_TOL) -> tuple[float, bool, int]:
+    """``(L_b/d_v, meets Eq. 45, nearest i)``."""
+    if not spacing_m > 0 or not span_length_m > 0:
+        raise ParameterError(f"cancellation: span length {span_length_m!r} m and spacing {spacing_m!r} m must be > 0")
+    r = span_length_m / spacing_m
+    i = max(1, round(r + 0.5))
+    return r, abs(r - (i - 0.5)) < tol, i
+
+
+def girder_resonances(props: GirderProperties, spacing_m: float, modes: Sequence[int] = (1, 2, 3),
+                      i_max: int = 5, families: Sequence[str] = ("vertical", "lateral"),
+                      frequencies_hz: dict[str, Sequence[float]] | None = None,
+                      speed_range_kmh: tuple[float, float] | None = None) -> list[ResonanceRow]:
+    """Eq. (46) for the given girder modes and i = 1..i_max.  ``frequencies_hz`` (per
+    family, indexed by mode number - 1) replaces the girder's own frequencies, e.g. to
+    use the paper's rounded values."""
+    if not spacing_m > 0:
+        raise ParameterError(f"girder_resonances: vehicle spacing {spacing_m!r} m; expected > 0 (a train of vehicles)")
+    _, cancelled, _ = cancellation(props.length, spacing_m)
+    rows = []
+    for fam in families:
+        for n in modes:
+            if frequencies_hz and fam in frequencies_hz:
+                f = float(frequencies_hz[fam][n - 1])
+                src = "given"
+            else:
+                f = float(props.frequency(fam, n))
+                src = "girder model"
+            for i in range(1, i_max + 1):
+                v = 3.6 * f * spacing_m / i
+                if speed_range_kmh and not speed_range_kmh[0] <= v <= speed_range_kmh[1]:
+                    continue
+                rows.append(ResonanceRow(f"girder {fam}", n, i, f, v, cancelled if n == 1 else None,
+                                         n % 2 == 0, src))
+    return rows
+
+
+def vehicle_frequencies(params: Params | None = None, kind: str = "3d") -> dict[str, dict[str, float]]:
+    """Cabin heave and pitch frequencies (Hz): ``{"linear vehicle model": {...}, "closed
+    form": {...}}``.  The closed forms treat the cabin as a rigid body on the 16 secondary
+    springs over rigid bogies: heave sqrt(16 k_z / m_c) / 2 pi (the paper's Sec. 5.5 form),
+    pitch sqrt(k_z sum x^2 / I_cy) / 2 pi with the springs at x = a_j + b_i.  (The paper's
+    printed pitch formula is garbled; its 0.77 Hz and 69.9 km/h imply f_p = 0.777 Hz,
+    1.3 % above both values here.)"""
+    from . import linear
+    from .vehicle import build_vehicle
+
+    p = params or default_params()
+    pl = linear.poles(build_vehicle(p, kind))
+    model = {"heave": linear.find_mode(pl, "cabin heave").freq_hz, "pitch": linear.find_mode(pl, "cabin pitch").freq_hz}
+    kz, mc = p["vehicle.suspension.k_vertical"], p["vehicle.cabin.mass"]
+    Icy = p["vehicle.cabin.inertia"][1]
+    xs = [a + b for a in p["vehicle.bogie.x"] for b in p["vehicle.spring.x"]]
+    closed = {"heave": math.sqrt(len(xs) * kz / mc) / (2 * math.pi),
+              "pitch": math.sqrt(kz * sum(x * x for x in xs) / Icy) / (2 * math.pi)}
+    return {"linear vehicle model": model, "closed form": closed}
+
+
+def vehicle_resonances(span_length_m: float, freqs: dict[str, dict[str, float]]) -> list[ResonanceRow]:
+    """Eq. (49) for every frequency source and motion."""
+    return [ResonanceRow(f"vehicle {motion}", 1, 1, f, 3.6 * f * span_length_m, None, False, src)
+            for src, d in freqs.items() for motion, f in d.items()]
+
+
+def predict(scenario=None, params: Params | None = None, modes: Sequence[int] = (1, 2, 3), i_max: int = 5,
+            speed_range_kmh: tuple[float, float] | None = (0.0, 600.0)) -> list[ResonanceRow]:
+    """The resonance table of a scenario: girder rows (Eq. 46, with Eq. 45) for every
+    distinct span when the train has more than one vehicle, vehicle rows (Eq. 49) when the
+    layout has two or more equal spans."""
+    from .scenario import default_scenario
+    from .simulate import _layout
+
+    sc = scenario or default_scenario()
+    p = params or default_params()
+    lay = _layout(sc, p)
+    rows: list[ResonanceRow] = []
+    if lay is None:
+        return rows
+    spans = list(dict.fromkeys(lay.spans))
+    if sc.n_vehicles > 1:
+        for pr in spans:
+            rows += girder_resonances(pr, sc.vehicle_spacing_m, modes, i_max, ("vertical", "lateral"),
+                                      speed_range_kmh=speed_range_kmh)
+    if lay.n_spans >= 2 and len({round(pr.length, 9) for pr in lay.spans}) == 1:
+        rows += vehicle_resonances(lay.spans[0].length, vehicle_frequencies(p, sc.model))
+    return rows
+
+
+def table(rows: Sequence[ResonanceRow]) -> str:
+    """A plain-text table of the rows."""
+    head = f"{'phenomenon':<18} {'mode':>4} {'i':>3} {'f [Hz]':>8} {'speed [km/h]':>13} {'cancelled':>10}  source"
+    out = [head, "-" * len(head)]
+    for r in sorted(rows, key=lambda r: (r.phenomenon, r.speed_kmh)):
+        c = "-" if r.cancelled is None else ("yes" if r.cancelled else "no")
+        node = " (midspan node)" if r.midspan_node else ""
+        out.append(f"{r.phenomenon:<18} {r.mode:>4} {r.i:>3} {r.frequency_hz:>8.4f} {r.speed_kmh:>13.1f} {c:>10}  "
+                   f"{r.source}{node}")
+    return "\n".join(out)
