@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -157,6 +158,43 @@ def cmd_resonance(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from . import sweep
+    from .params import parse_set_option
+
+    axes = []
+    for a in args.axis:
+        if "=" not in a:
+            raise ParameterError(f"--axis: {a!r} has no '='; expected KEY=V1,V2,... e.g. scenario.irregularity.grade="
+                                 f"good,normal,poor")
+        key, vals = a.split("=", 1)
+        axes.append((key.strip(), tuple(parse_set_option(f"{key}={v}")[1] for v in vals.split(","))))
+    spec = sweep.SweepSpec(tuple(sweep.parse_range(args.speeds)), args.scenario, tuple(args.params), tuple(args.set),
+                           tuple(axes), tuple(args.channel) if args.channel else sweep.SweepSpec.channels)
+    # check the base configuration once, before any run starts
+    from .scenario import load_scenario
+    from .simulate import Simulation
+
+    sc_sets, par_sets = _split_sets(args.set)
+    Simulation(load_scenario(args.scenario, sc_sets), load_params(args.params, par_sets), progress=False)
+    client = None
+    if args.scheduler:
+        try:
+            from dask.distributed import Client
+        except ImportError:
+            raise ParameterError("--scheduler: dask.distributed is not installed; expected `pip install "
+                                 "\"maglev_ctrl[dask]\"`") from None
+        client = Client(args.scheduler)
+    rows = sweep.run_sweep(spec, args.out, workers=args.workers, resume=args.resume, client=client,
+                           progress=not args.json or sys.stderr.isatty())
+    if args.json:
+        print(json.dumps(_jsonable({"table": str(Path(args.out) / "sweep.csv"), "rows": rows}), indent=1))
+    else:
+        bad = [r for r in rows if r["status"] != "ok"]
+        print(f"{len(rows)} runs in {Path(args.out) / 'sweep.csv'} ({len(bad)} failed or invalid)")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -196,6 +234,23 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--max-speed-kmh", type=float, default=600.0, help="list speeds up to this (default 600)")
     sp.add_argument("--json", action="store_true", help="print only a JSON document on stdout")
     sp.set_defaults(func=cmd_resonance)
+
+    sp = sub.add_parser("sweep", help="the coupled simulation over a list of speeds (and other axes), in parallel")
+    sp.add_argument("scenario", nargs="?", default=None, metavar="SCENARIO.toml")
+    _add_param_options(sp)
+    sp.add_argument("--speeds", required=True, metavar="START:STOP:STEP", help="speeds in km/h, e.g. 20:500:10 "
+                                                                               "(stop included) or 100,200,300")
+    sp.add_argument("--axis", action="append", default=[], metavar="KEY=V1,V2",
+                    help="an extra axis over a scenario or parameter key, e.g. scenario.irregularity.grade=good,poor")
+    sp.add_argument("--channel", action="append", default=[], metavar="NAME",
+                    help="channel whose absolute maximum goes into the table (default: midspan and quarter-point "
+                         "deflection and acceleration). Repeatable.")
+    sp.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)), help="local worker processes")
+    sp.add_argument("--scheduler", metavar="ADDRESS", help="run on an existing Dask cluster (needs maglev_ctrl[dask])")
+    sp.add_argument("--out", required=True, metavar="DIR", help="sweep.csv (one row per run) and sweep.json")
+    sp.add_argument("--resume", action="store_true", help="run only the rows missing from DIR/sweep.csv")
+    sp.add_argument("--json", action="store_true", help="print only a JSON document on stdout")
+    sp.set_defaults(func=cmd_sweep)
     return ap
 
 

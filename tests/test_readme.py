@@ -73,7 +73,10 @@ def test_regeneration_command_in_readme_matches_the_test(text):
 
 def test_scenario_table_is_the_generated_one(text):
     a, b = "<!-- scenario-table:start -->", "<!-- scenario-table:end -->"
-    assert text.count(a) == 1 and text.count(b) == 1
+    lines = text.splitlines()
+    assert lines.count(a) == 1 and lines.count(b) == 1, f"README needs one {a} and one {b} line"
+    # the regeneration command replaces what follows the first occurrence: the marker lines come first
+    assert text.index(a) == text.index("\n" + a + "\n") + 1 and text.index(b) == text.index("\n" + b + "\n") + 1
     inside = text[text.index(a) + len(a):text.index(b)]
     assert inside == "\n" + scenario_markdown() + "\n", (
         "the README scenario table is out of date; regenerate it with: python -c \"import pathlib, "
