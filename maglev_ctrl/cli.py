@@ -187,6 +187,20 @@ def cmd_sweep(args) -> int:
         client = Client(args.scheduler)
     rows = sweep.run_sweep(spec, args.out, workers=args.workers, resume=args.resume, client=client,
                            progress=not args.json or sys.stderr.isatty())
+    try:  # the figure: maxima against speed with the predicted resonance speeds marked
+        import matplotlib
+
+        matplotlib.use("Agg")
+        from . import resonance
+        from .analysis import plot_sweep
+
+        pred = resonance.predict(load_scenario(args.scenario, sc_sets), load_params(args.params, par_sets))
+        cols = [f"max_abs:{c}" for c in spec.channels] + ["cabin_acceleration_max_ms2", "gap_deviation_max_m"]
+        group = "|".join(k for k, _ in axes) if len(axes) == 1 else None
+        plot_sweep(rows, cols, pred, group_by=axes[0][0] if group else None).savefig(Path(args.out) / "sweep.png",
+                                                                                      dpi=110)
+    except (ValueError, KeyError) as exc:  # an empty or all-failed table has nothing to plot
+        print(f"maglev-ctrl: no sweep figure ({exc})", file=sys.stderr)
     if args.json:
         print(json.dumps(_jsonable({"table": str(Path(args.out) / "sweep.csv"), "rows": rows}), indent=1))
     else:

@@ -62,4 +62,64 @@ def test_cli_sweep(tmp_path, capsys):
                *[a for b in BASE for a in ("--set", b)], "--axis", "scenario.irregularity.grade=good,poor"])
     doc = json.loads(capsys.readouterr().out)
     assert rc == 0 and len(doc["rows"]) == 4
+    assert (tmp_path / "sweep.png").stat().st_size > 0
     assert {r["scenario.irregularity.grade"] for r in doc["rows"]} == {"good", "poor"}
+
+
+# --------------------------------------------------------------------------- Sec. 5.3
+TRAIN = ("scenario.model=\"2d\"", "scenario.n_vehicles=10", "scenario.vehicle_spacing_m=12.1",
+         "scenario.layout.run_in_m=50.0", "scenario.layout.run_out_m=25.0", "scenario.irregularity.grade=\"none\"",
+         "scenario.output.vehicle_channels=[\"cabin\"]")
+
+
+@pytest.fixture(scope="module")
+def predicted_kmh():
+    from maglev_ctrl import resonance
+    from maglev_ctrl.scenario import load_scenario
+
+    rows = resonance.predict(load_scenario(overrides={"scenario.n_vehicles": 10}))
+    (r,) = [r for r in rows if r.phenomenon == "girder vertical" and r.mode == 1 and r.i == 1]
+    return r.speed_kmh
+
+
+def test_sweep_finds_the_predicted_girder_resonance(tmp_path, predicted_kmh):
+    """10 vehicles, d_v = 12.1 m, 25 m span (smooth track, so that only the train's
+    periodic loading acts): the midspan acceleration peaks within +-5 % of Eq. (46)'s
+    speed (224.5 km/h with this girder's 5.154 Hz), and at 300 km/h it is below 60 % of
+    that peak."""
+    s = sweep.SweepSpec((190.0, 205.0, 215.0, 225.0, 235.0, 250.0, 300.0), base_overrides=TRAIN,
+                        channels=("span1.mid.acceleration",))
+    rows = sweep.run_sweep(s, tmp_path, workers=2, progress=False)
+    v = [float(r["scenario.speed_kmh"]) for r in rows]
+    a = [float(r["max_abs:span1.mid.acceleration"]) for r in rows]
+    v_peak = v[int(max(range(len(a)), key=a.__getitem__))]
+    assert abs(v_peak / predicted_kmh - 1) <= 0.05, (v, a)
+    assert a[v.index(300.0)] < 0.6 * max(a)
+
+
+def test_cancellation_removes_the_buildup(predicted_kmh):
+    """Table 6: at the resonance speed the 25 m girder's acceleration grows from vehicle
+    to vehicle (last/first passage peak > 2), while the 30.26 m girder of the same
+    frequency (L_b/d_v = 2.5, Eq. 45) shows no build-up (ratio < 1.5)."""
+    from maglev_ctrl.analysis import buildup_ratio, passage_peaks
+    from maglev_ctrl.scenario import load_scenario
+    from maglev_ctrl.simulate import run
+
+    sc = load_scenario(overrides=dict(sweep_kv(TRAIN), **{"scenario.speed_kmh": predicted_kmh}))
+    r25 = run(sc, progress=False)
+    r30 = run(sc.replace(span_overrides=({"span_length": 30.26, "elastic_modulus": 6.44e10},)), progress=False)
+    assert buildup_ratio(r25) > 2.0, passage_peaks(r25)
+    assert buildup_ratio(r30) < 1.5, passage_peaks(r30)
+    # the girders share their first frequency (Table 6), so the comparison is fair
+    from maglev_ctrl.guideway import GirderProperties
+    from maglev_ctrl.params import default_params
+
+    g25 = GirderProperties.from_params(default_params())
+    g30 = GirderProperties.from_params(default_params(), span_length=30.26, elastic_modulus=6.44e10)
+    assert g30.frequency("vertical", 1) == pytest.approx(g25.frequency("vertical", 1), rel=0.005)
+
+
+def sweep_kv(sets):
+    from maglev_ctrl.params import parse_set_option
+
+    return dict(parse_set_option(s) for s in sets)
