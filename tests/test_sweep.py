@@ -123,3 +123,14 @@ def sweep_kv(sets):
     from maglev_ctrl.params import parse_set_option
 
     return dict(parse_set_option(s) for s in sets)
+
+
+def test_dask_cluster_gives_the_local_table(tmp_path):
+    """The same sweep on a Dask LocalCluster (2 worker processes) and in one process."""
+    distributed = pytest.importorskip("distributed")
+    s = spec(speeds=(180.0, 320.0))
+    local = sweep.run_sweep(s, tmp_path / "local", workers=1, progress=False)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
+            distributed.Client(cl) as client:
+        remote = sweep.run_sweep(s, tmp_path / "dask", client=client, progress=False)
+    assert strip(remote) == strip(local)

@@ -1,0 +1,51 @@
+"""Wall time of the Sec. 5.3 speed sweep: 10 vehicles (3D, d_v = 12.1 m) over one 25 m
+girder at 49 speeds from 20 to 500 km/h, with N worker processes against the same runs
+one after another in one process (both measured here, in this run).
+
+    python benchmarks/bench_sweep.py [--workers 2] [--speeds 20:500:10] [--model 3d]
+
+Prints the two wall times and their ratio (the parallel speed-up)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from maglev_ctrl import sweep
+from maglev_ctrl.params import models_dir
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--speeds", default="20:500:10")
+    ap.add_argument("--model", default="3d")
+    ap.add_argument("--keep", metavar="DIR", help="keep the parallel sweep's table in DIR")
+    a = ap.parse_args()
+    spec = sweep.SweepSpec(tuple(sweep.parse_range(a.speeds)), str(models_dir() / "train_sec53.toml"),
+                           base_overrides=(f'scenario.model="{a.model}"',),
+                           channels=("span1.mid.deflection", "span1.mid.acceleration", "span1.quarter.deflection",
+                                     "span1.quarter.acceleration", "vehicle1.cabin.acc_z", "vehicle10.cabin.acc_z"))
+    # compile once beforehand so that neither timing includes the C compiler
+    sweep.run_one(spec, spec.runs()[-1])
+    with tempfile.TemporaryDirectory() as tmp:
+        out_par = Path(a.keep) if a.keep else Path(tmp) / "par"
+        t0 = time.perf_counter()
+        rows_p = sweep.run_sweep(spec, out_par, workers=a.workers, progress=False)
+        t_par = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        rows_s = sweep.run_sweep(spec, Path(tmp) / "ser", workers=1, progress=False)
+        t_ser = time.perf_counter() - t0
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
+    same = strip(rows_p) == strip(rows_s)
+    n = len(spec.runs())
+    print(f"{n} runs ({a.model}, 10 vehicles): {a.workers} workers {t_par:.1f} s, one process {t_ser:.1f} s, "
+          f"speed-up {t_ser / t_par:.2f}x; tables identical: {same}")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
