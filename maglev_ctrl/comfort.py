@@ -1,0 +1,99 @@
+"""Ride comfort from cabin accelerations: ISO 2631-1 frequency weightings (W_k vertical,
+W_d lateral) as the analogue filters of their published definition (ISO 2631-1 Annex A,
+ISO 8041), weighted RMS from time histories or from PSDs.
+
+Each weighting is the product of a band limitation (2nd-order Butterworth high pass at
+f1 = 0.4 Hz and low pass at f2 = 100 Hz), an acceleration-velocity transition
+``(1 + s/w3) / (1 + s/(Q4 w4) + s^2/w4^2)`` and, for W_k, an upward step
+``(w5/w6)^2 (1 + s/(Q5 w5) + s^2/w5^2) / (1 + s/(Q6 w6) + s^2/w6^2)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import ParameterError
+
+__all__ = ["Weighting", "WEIGHTINGS", "weighting_gain", "weighted_rms", "weighted_rms_from_psd"]
+
+
+@dataclass(frozen=True)
+class Weighting:
+    """Parameters of an ISO 2631-1 / ISO 8041 weighting (Hz); ``inf`` removes a stage."""
+
+    name: str
+    f1: float
+    f2: float
+    f3: float
+    f4: float
+    Q4: float
+    f5: float = math.inf
+    Q5: float = 1.0
+    f6: float = math.inf
+    Q6: float = 1.0
+    K: float = 1.0
+
+    def transfer(self):
+        """The weighting as a ``scipy.signal.lti`` (numerator, denominator in s)."""
+        from scipy import signal
+
+        w1, w2 = 2 * math.pi * self.f1, 2 * math.pi * self.f2
+        q1 = 1 / math.sqrt(2)
+        num = np.poly1d([1.0, 0.0, 0.0]) * w2 ** 2
+        den = np.poly1d([1.0, w1 / q1, w1 ** 2]) * np.poly1d([1.0, w2 / q1, w2 ** 2])
+        if math.isfinite(self.f3):
+            w3, w4 = 2 * math.pi * self.f3, 2 * math.pi * self.f4
+            num = num * np.poly1d([1 / w3, 1.0])
+            den = den * np.poly1d([1 / w4 ** 2, 1 / (self.Q4 * w4), 1.0])
+        if math.isfinite(self.f5):
+            w5, w6 = 2 * math.pi * self.f5, 2 * math.pi * self.f6
+            num = num * np.poly1d([1 / w5 ** 2, 1 / (self.Q5 * w5), 1.0]) * (w5 / w6) ** 2
+            den = den * np.poly1d([1 / w6 ** 2, 1 / (self.Q6 * w6), 1.0])
+        return signal.lti(self.K * num.coeffs, den.coeffs)
+
+
+WEIGHTINGS = {
+    # ISO 2631-1:1997 Table A.2 / ISO 8041 Table 3.1
+    "Wk": Weighting("Wk", 0.4, 100.0, 12.5, 12.5, 0.63, 2.37, 0.91, 3.35, 0.91),
+    "Wd": Weighting("Wd", 0.4, 100.0, 2.0, 2.0, 0.63),
+}
+
+
+def _weighting(name: str) -> Weighting:
+    try:
+        return WEIGHTINGS[name]
+    except KeyError:
+        raise ParameterError(f"weighting {name!r}; expected one of {sorted(WEIGHTINGS)} (W_k vertical, W_d "
+                             f"lateral)") from None
+
+
+def weighting_gain(name: str, freq_hz) -> np.ndarray:
+    """|W(j 2 pi f)| of a weighting at the given frequencies."""
+    w = _weighting(name)
+    tf = w.transfer()
+    f = np.atleast_1d(np.asarray(freq_hz, float))
+    _, h = tf.freqresp(2 * math.pi * f)
+    return np.abs(h)
+
+
+def weighted_rms(acc: np.ndarray, dt: float, name: str = "Wk", t_min_s: float = 0.0) -> float:
+    """Frequency-weighted RMS (m/s^2) of an acceleration history sampled every ``dt`` s:
+    the exact analogue filter discretised by its zero-order-hold equivalent at dt."""
+    from scipy import signal
+
+    if not dt > 0:
+        raise ParameterError(f"weighted_rms: dt = {dt!r}; expected a positive sample time in s")
+    tf = _weighting(name).transfer()
+    t = np.arange(len(acc)) * dt
+    _, y, _ = signal.lsim(tf, np.asarray(acc, float), t)
+    y = y[t >= t_min_s]
+    return float(np.sqrt(np.mean(y ** 2)))
+
+
+def weighted_rms_from_psd(freq_hz: np.ndarray, psd: np.ndarray, name: str = "Wk") -> float:
+    """Weighted RMS from a one-sided acceleration PSD ((m/s^2)^2/Hz) on a frequency grid."""
+    g = weighting_gain(name, freq_hz)
+    return float(np.sqrt(np.trapezoid(g ** 2 * np.asarray(psd, float), freq_hz)))

@@ -1,0 +1,128 @@
+"""Frequency-domain random response against time simulation on a rigid track, and the
+ISO 2631-1 weightings against the standard's tabulated values."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from maglev_ctrl import comfort
+from maglev_ctrl.irregularity import IrregularityProfile
+from maglev_ctrl.params import ParameterError, default_params
+from maglev_ctrl.random_response import random_response, realization_response
+from maglev_ctrl.scenario import load_scenario
+from maglev_ctrl.simulate import Simulation
+from maglev_ctrl.vehicle import build_vehicle
+
+OUTS = ["bogie1.sensor1.gap", "bogie1.loop1.current", "bogie2.magnet1.force_z", "cabin.acc_z", "cabin.acc_y",
+        "cabin.acc_roll", "cabin.acc_pitch"]
+V = 300 / 3.6
+DISCARD_M = 3000.0  # start-up transient: the cabin lateral mode (decay 0.137 1/s) falls to 0.7 % in 36 s
+
+
+@pytest.fixture(scope="module")
+def model():
+    return build_vehicle(default_params(), "3d")
+
+
+def rigid_run(seed: int):
+    """Time simulation on a rigid track, 3D, 300 km/h: one full period of the synthesised
+    profile (2 pi / dOmega = 3141.6 m) after DISCARD_M of start-up."""
+    p = default_params()
+    prof = IrregularityProfile.synthesize(p, "normal", seed)
+    sc = load_scenario(overrides={"scenario.layout.rigid_track": True, "scenario.layout.run_in_m": prof.period + DISCARD_M,
+                                  "scenario.layout.run_out_m": 0.0, "scenario.irregularity.seed": seed,
+                                  "scenario.output.vehicle_channels": OUTS})
+    sim = Simulation(sc, p, progress=False)
+    r = sim.run()
+    x = r["vehicle1.position"]
+    w = (x >= DISCARD_M) & (x < DISCARD_M + prof.period)
+    return prof, sim, r, w
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {seed: rigid_run(seed) for seed in (1, 2)}
+
+
+def test_time_simulation_matches_realization_harmonic_by_harmonic(model, runs):
+    """Over exactly one profile period the DFT bins of the simulated histories are the
+    profile's harmonics: their power must equal the frequency-domain response to the same
+    realisation (amplitudes and phases), band by band, within 1 %."""
+    prof, sim, r, w = runs[1]
+    C = realization_response(model, V, OUTS, prof, x0=float(sim.X0[0]))
+    bands = [(0, 100), (100, 400), (400, 3200)]
+    for k, o in enumerate(OUTS):
+        y = r[f"vehicle1.{o}"][w]
+        Y = np.fft.rfft(y) / len(y)
+        td = 2 * np.abs(Y[prof.multipliers]) ** 2
+        fd = np.abs(C[:, k]) ** 2 / 2
+        assert td.sum() == pytest.approx(fd.sum(), rel=0.01), o
+        for a, b in bands:
+            s = (prof.multipliers >= a) & (prof.multipliers < b)
+            if fd[s].sum() > 0.01 * fd.sum():
+                assert td[s].sum() == pytest.approx(fd[s].sum(), rel=0.02), (o, a, b)
+
+
+def test_frequency_domain_rms_matches_monte_carlo(model, runs):
+    """Ensemble RMS (frequency domain) against the time simulation's RMS averaged over
+    seeds 1 and 2 (one profile period each, 3141.6 m at 300 km/h): within 5 % for the
+    gap, current, magnet force and cabin vertical acceleration, whose variance is spread
+    over many harmonics.  (Lateral, roll and pitch cabin accelerations come from a few
+    low harmonics where the left and right plates interfere in any one realisation: the
+    previous test checks them exactly, realisation by realisation.)"""
+    rr = random_response(model, V, OUTS, "normal")
+    for o in OUTS[:4]:
+        ms = np.mean([np.mean(r[f"vehicle1.{o}"][w] ** 2) for _, _, r, w in runs.values()])
+        assert np.sqrt(ms) == pytest.approx(rr.rms[o], rel=0.05), o
+    # the PSD integrates to the variance
+    df = np.diff(rr.freq_hz).mean()
+    for o in OUTS:
+        assert np.sum(rr.psd_of(o)) * df == pytest.approx(rr.rms[o] ** 2, rel=1e-9)
+
+
+def test_random_response_scales_with_grade(model):
+    """'poor' is twice grade 3's PSD, so every RMS is sqrt(2) times the normal one."""
+    a = random_response(model, V, OUTS, "normal")
+    b = random_response(model, V, OUTS, "poor")
+    for o in OUTS:
+        assert b.rms[o] == pytest.approx(np.sqrt(2) * a.rms[o], rel=1e-12)
+    with pytest.raises(ParameterError, match="speed"):
+        random_response(model, -1.0, OUTS)
+
+
+# ISO 2631-1:1997 Table 3 (weighting factors x 1000)
+ISO_F = [0.1, 0.125, 0.16, 0.2, 0.25, 0.315, 0.4, 0.5, 0.63, 0.8, 1, 1.25, 1.6, 2, 2.5, 3.15, 4, 5, 6.3, 8, 10,
+         12.5, 16, 20, 25, 31.5, 40, 50, 63, 80]
+ISO_WK = [31.2, 48.6, 79.0, 121, 182, 263, 352, 418, 459, 477, 482, 484, 494, 531, 631, 804, 967, 1039, 1054, 1036,
+          988, 902, 768, 636, 513, 405, 314, 246, 186, 132]
+ISO_WD = [62.4, 97.3, 158, 243, 365, 530, 713, 853, 944, 992, 1011, 1008, 968, 890, 776, 642, 512, 409, 323, 253,
+          202, 161, 125, 100, 80.0, 63.2, 49.4, 38.8, 29.5, 21.1]
+
+
+@pytest.mark.parametrize("name, table", [("Wk", ISO_WK), ("Wd", ISO_WD)])
+def test_iso2631_weightings_match_table(name, table):
+    """The filters of Annex A against the tabulated factors: within 0.5 % (the table's
+    own rounding is 3 significant figures; the standard's filter tolerance is wider)."""
+    g = comfort.weighting_gain(name, ISO_F)
+    np.testing.assert_allclose(g, np.array(table) / 1000, rtol=5e-3)
+
+
+def test_iso8041_reference_values():
+    """ISO 8041 reference: W_d at 100 rad/s (15.915 Hz) = 0.1261."""
+    assert comfort.weighting_gain("Wd", 100 / (2 * np.pi))[0] == pytest.approx(0.1261, abs=1e-4)
+
+
+def test_weighted_rms_of_a_sine():
+    """A 1 m/s^2 amplitude sine at 5 Hz: weighted RMS = |W_k(5 Hz)| / sqrt(2), both from
+    the time history and from its PSD."""
+    dt = 1e-3
+    t = np.arange(0, 40, dt)
+    a = np.sin(2 * np.pi * 5 * t)
+    expect = 1.039 / np.sqrt(2)
+    assert comfort.weighted_rms(a, dt, "Wk", t_min_s=10.0) == pytest.approx(expect, rel=5e-3)
+    f = np.linspace(4, 6, 2001)
+    psd = np.where(np.abs(f - 5) < 0.5e-3, 0.5 / 1e-3, 0.0)
+    assert comfort.weighted_rms_from_psd(f, psd, "Wk") == pytest.approx(expect, rel=5e-3)
+    with pytest.raises(ParameterError, match="weighting 'Wz'"):
+        comfort.weighting_gain("Wz", [1.0])
