@@ -36,7 +36,8 @@ __all__ = ["SweepSpec", "parse_range", "run_sweep", "read_table"]
 SUMMARY_KEYS = ("girder_midspan_deflection_max_m", "girder_midspan_deflection_static_max_m",
                 "impact_factor_deflection", "impact_factor_moment", "girder_midspan_acceleration_max_ms2",
                 "girder_midspan_lateral_max_m", "cabin_acceleration_max_ms2", "cabin_lateral_acceleration_max_ms2",
-                "gap_deviation_max_m", "current_deviation_max_A", "gap_min_m", "gap_max_m")
+                "gap_deviation_max_m", "current_deviation_max_A", "gap_min_m", "gap_max_m",
+                "cabin_wk_rms_ms2", "cabin_wd_rms_ms2")
 
 
 def parse_range(text: str) -> list[float]:
@@ -103,6 +104,7 @@ def run_one(spec: SweepSpec, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """One run of the sweep (in whatever process calls it): a table row."""
     from .params import load_params
     from .scenario import load_scenario
+    from .comfort import weighted_rms
     from .simulate import Simulation
 
     t0 = time.perf_counter()
@@ -117,9 +119,14 @@ def run_one(spec: SweepSpec, overrides: Mapping[str, Any]) -> dict[str, Any]:
     except (ParameterError, ValueError) as exc:
         row.update(status="failed", reason=str(exc), wall_s=time.perf_counter() - t0)
         return row
-    s = res.summary
+    s = dict(res.summary)
     row["status"] = "ok" if s.get("physically_valid", True) else "invalid"
     row["reason"] = "; ".join(m for m in res.messages if "physically invalid" in m)
+    # ride comfort of vehicle 1: ISO 2631-1 weighted RMS (W_k vertical, W_d lateral) at the cabin centre
+    dt = float(res.time[1] - res.time[0]) if len(res.time) > 1 else float("nan")
+    for key, ch, wname in (("cabin_wk_rms_ms2", "vehicle1.cabin.acc_z", "Wk"),
+                           ("cabin_wd_rms_ms2", "vehicle1.cabin.acc_y", "Wd")):
+        s[key] = weighted_rms(res.channels[ch], dt, wname) if ch in res.channels and len(res.time) > 1 else float("nan")
     for k in SUMMARY_KEYS:
         row[k] = s.get(k, float("nan"))
     for ch in spec.channels:
