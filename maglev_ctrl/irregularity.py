@@ -437,30 +437,7 @@ class IrregularityProfile(_ProfileBase):
         return out
 
     def _evaluate_fast(self, channel: str, x: Any, order: int) -> np.ndarray:
-        xa = np.asarray(x, dtype=float)
-        if self.n_harmonics == 0:
-            return np.zeros(xa.shape)
-        g = self._grid(channel)
-        M, h = self.fast_grid()
-        u = np.mod(xa.ravel(), self.period) / h
-        j = np.floor(u).astype(np.int64)
-        t = u - j
-        j %= M
-        j1 = (j + 1) % M
-        f0, d0, s0 = g[order, j], g[order + 1, j], g[order + 2, j]
-        f1, d1, s1 = g[order, j1], g[order + 1, j1], g[order + 2, j1]
-        t2 = t * t
-        t3 = t2 * t
-        t4 = t3 * t
-        t5 = t4 * t
-        H0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
-        H1 = t - 6 * t3 + 8 * t4 - 3 * t5
-        H2 = 0.5 * t2 - 1.5 * t3 + 1.5 * t4 - 0.5 * t5
-        H3 = 10 * t3 - 15 * t4 + 6 * t5
-        H4 = -4 * t3 + 7 * t4 - 3 * t5
-        H5 = 0.5 * t3 - t4 + 0.5 * t5
-        val = H0 * f0 + H3 * f1 + h * (H1 * d0 + H4 * d1) + h * h * (H2 * s0 + H5 * s1)
-        return val.reshape(xa.shape)
+        return self.evaluate_many(x, [(channel, order)])[(channel, order)]
 
     # ------------------------------------------------------------ files
     def to_npz(self, path: str | Path) -> Path:
