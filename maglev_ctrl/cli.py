@@ -209,6 +209,60 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def _kv_list(items: list[str], what: str, allowed: dict[str, str]) -> dict[str, float]:
+    out = {}
+    for it in items:
+        for part in it.split(","):
+            if "=" not in part:
+                raise ParameterError(f"--{what}: {part!r} has no '='; expected NAME=VALUE with NAME one of "
+                                     f"{sorted(allowed)}")
+            k, v = (x.strip() for x in part.split("=", 1))
+            if k not in allowed:
+                raise ParameterError(f"--{what}: unknown name {k!r} (value {v!r}); expected one of {sorted(allowed)}")
+            try:
+                out[allowed[k]] = float(v)
+            except ValueError:
+                raise ParameterError(f"--{what}: {k}={v!r} is not a number") from None
+    return out
+
+
+def cmd_redesign(args) -> int:
+    import dataclasses
+
+    from . import redesign as rd
+    from .sweep import parse_range
+
+    p = load_params(args.params, args.set)
+    kw = {"model": args.model, "grade": args.grade, "gains": tuple(g.strip() for g in args.gains.split(",")),
+          "speeds_kmh": tuple(parse_range(args.speeds))}
+    kw.update(_kv_list(args.objective, "objective", {"acc": "weight_acc", "gap": "weight_gap",
+                                                      "current": "weight_current"}))
+    kw.update(_kv_list(args.constraint, "constraint", {"sigma_min": "sigma_min", "ms_max": "ms_max",
+                                                        "current_rms_max_A": "current_rms_max_A"}))
+    if args.factor_bounds:
+        lo, hi = (float(x) for x in args.factor_bounds.split(","))
+        kw["factor_bounds"] = (lo, hi)
+    spec = dataclasses.replace(rd.RedesignSpec(), **kw)
+    res = rd.redesign(spec, p)
+    out = rd.write_controller_toml(res, p, args.out) if args.out else None
+    doc = {"status": res.status, "gains_before": res.gains_before, "gains_after": res.gains_after,
+           "objective_before": res.objective_before, "objective_after": res.objective_after,
+           "active_constraints": list(res.active_constraints), "table": res.table,
+           "controller_file": str(out) if out else None}
+    if args.json:
+        print(json.dumps(_jsonable(doc), indent=1))
+    else:
+        print(f"objective {res.objective_before:.4g} -> {res.objective_after:.4g} ({res.status})")
+        print("active constraints: " + ("; ".join(res.active_constraints) or "none"))
+        w = max(len(k) for k in res.table)
+        print(f"{'':<{w}}  {'before':>12}  {'after':>12}")
+        for k, v in res.table.items():
+            print(f"{k:<{w}}  {v['before']:>12.5g}  {v['after']:>12.5g}")
+        if out:
+            print(f"wrote {out} (use it with --params)", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -265,6 +319,24 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--resume", action="store_true", help="run only the rows missing from DIR/sweep.csv")
     sp.add_argument("--json", action="store_true", help="print only a JSON document on stdout")
     sp.set_defaults(func=cmd_sweep)
+
+    sp = sub.add_parser("redesign", help="optimise the controller gains (IPOPT) for ride, gap and current "
+                                         "under margin constraints")
+    _add_param_options(sp)
+    sp.add_argument("--model", choices=["3d", "2d"], default="3d")
+    sp.add_argument("--gains", default="k1,k2,k4,k5", help="gains to optimise (default k1,k2,k4,k5)")
+    sp.add_argument("--speeds", default="300", help="speeds in km/h, e.g. 300 or 100,200,300")
+    sp.add_argument("--grade", choices=["good", "normal", "poor"], default="normal")
+    sp.add_argument("--objective", action="append", default=[], metavar="acc=W,gap=W,current=W",
+                    help="weights of the normalised mean squares (default acc=1,gap=1,current=0.2)")
+    sp.add_argument("--constraint", action="append", default=[], metavar="NAME=VALUE",
+                    help="sigma_min=1/s (default 0.05), ms_max (single-loop sensitivity peak, default 1.6), "
+                         "current_rms_max_A (default none)")
+    sp.add_argument("--factor-bounds", metavar="LO,HI", help="each gain within [LO, HI] x its start value "
+                                                             "(default 0.25,4)")
+    sp.add_argument("--out", metavar="FILE", help="write the redesigned [controller] parameter file")
+    sp.add_argument("--json", action="store_true", help="print only a JSON document on stdout")
+    sp.set_defaults(func=cmd_redesign)
     return ap
 
 

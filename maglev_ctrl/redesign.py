@@ -1,0 +1,427 @@
+"""Redesign of the UTM controller gains by nonlinear programming (CasADi ``nlpsol`` with
+IPOPT, exact derivatives through the CasADi expressions).
+
+The closed-loop matrices are exactly affine in the gains k1..k5 (Eqs. 27-28: the voltage
+law is linear in them and the observer does not contain them), so the model is
+``A(k) = A_0 + sum_i (k_i - k_i0) A_i`` with ``A_i`` the exact change of the linear model
+per unit of k_i (checked in the tests).
+
+Objective: a weighted sum of mean-square responses at the chosen speeds and grade,
+each normalised by its Table 3 value: cabin vertical acceleration (centre), sensor gaps
+and magnet currents (mean over all sensors/loops).  The mean squares are the
+frequency-domain random response of :mod:`maglev_ctrl.random_response` on a reduced
+wavenumber grid (``n_bins`` logarithmic bins of the synthesis harmonics, each carried by
+one wavenumber with the bin's variance); the result is re-checked with the full grid.
+
+Constraints: closed-loop spectral abscissa <= -sigma_min (the rightmost eigenvalues of
+the vehicle and of the single loop, with their exact eigenvalue derivatives
+``d lambda = w^H dA v``); the single loop's sensitivity peak <= ms_max on a frequency
+grid; RMS current <= a limit (optional); gain factors within bounds.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+from .irregularity import CHANNELS, IrregularityProfile
+from .params import ParameterError, Params, default_params
+from .random_response import input_phasors, random_response
+from .vehicle import VehicleModel, build_vehicle
+
+__all__ = ["RedesignSpec", "RedesignResult", "redesign", "affine_gain_model", "write_controller_toml"]
+
+GAINS = ("k1", "k2", "k3", "k4", "k5")
+
+
+@dataclass(frozen=True)
+class RedesignSpec:
+    gains: tuple[str, ...] = ("k1", "k2", "k4", "k5")
+    factor_bounds: tuple[float, float] = (0.25, 4.0)  # each gain within [lo, hi] x its Table 3 value
+    speeds_kmh: tuple[float, ...] = (300.0,)
+    grade: str = "normal"
+    model: str = "3d"
+    weight_acc: float = 1.0
+    weight_gap: float = 1.0
+    weight_current: float = 0.2
+    sigma_min: float = 0.05      # 1/s: every closed-loop eigenvalue has Re <= -sigma_min
+    ms_max: float = 1.6          # single-loop sensitivity peak bound
+    current_rms_max_A: float | None = None
+    n_bins: int = 60
+    n_eig: int = 8               # rightmost eigenvalues constrained (vehicle); 3 for the single loop
+
+    def check(self) -> None:
+        for g in self.gains:
+            if g not in GAINS:
+                raise ParameterError(f"redesign: gain {g!r}; expected some of {GAINS}")
+        lo, hi = self.factor_bounds
+        if not 0 < lo <= 1 <= hi:
+            raise ParameterError(f"redesign: factor_bounds {self.factor_bounds!r}; expected 0 < lo <= 1 <= hi")
+        for name in ("sigma_min", "ms_max"):
+            if not getattr(self, name) > 0:
+                raise ParameterError(f"redesign: {name} = {getattr(self, name)!r}; expected > 0")
+        if self.ms_max <= 1:
+            raise ParameterError(f"redesign: ms_max = {self.ms_max!r}; expected > 1 (|S| = 1 at high frequency)")
+
+
+@dataclass(frozen=True)
+class RedesignResult:
+    gains_before: dict[str, float]
+    gains_after: dict[str, float]
+    objective_before: float
+    objective_after: float
+    active_constraints: tuple[str, ...]
+    table: dict[str, dict[str, float]]  # quantity -> {"before": ..., "after": ...}
+    status: str
+    spec: RedesignSpec = field(repr=False)
+
+    def to_pandas(self):
+        import pandas as pd
+
+        return pd.DataFrame(self.table).T
+
+
+# --------------------------------------------------------------------------- affine model
+def _with_gains(p: Params, gains: Mapping[str, float]) -> Params:
+    return p.with_overrides({f"controller.{k}": float(v) for k, v in gains.items()})
+
+
+def affine_gain_model(p: Params, kind: str, gains: Sequence[str], loop_gain=1.0):
+    """``(M0, {gain: dM})`` for M in A, B, C, D: the exact linear model at the parameters'
+    gains and its change per unit of each gain."""
+    m0 = build_vehicle(p, kind)
+    base = m0.linearize(loop_gain)
+    d = {}
+    for g in gains:
+        k0 = p[f"controller.{g}"]
+        step = abs(k0) if k0 != 0 else 1.0
+        m1 = build_vehicle(_with_gains(p, {g: k0 + step}), kind)
+        d[g] = tuple((b1 - b0) / step for b1, b0 in zip(m1.linearize(loop_gain), base))
+    return m0, base, d
+
+
+# --------------------------------------------------------------------------- eigenvalue callback
+class _Rightmost(ca.Callback):
+    """The ``n`` largest real parts of the eigenvalues of ``A(s) = A0 + sum s_i dA_i``,
+    sorted, with the exact first-order eigenvalue derivatives as Jacobian."""
+
+    def __init__(self, name: str, A0: np.ndarray, dA: Sequence[np.ndarray], n: int, jac: bool = True):
+        ca.Callback.__init__(self)
+        self.A0, self.dA, self.n, self.want_jac = A0, list(dA), n, jac
+        self._jac_cb = None
+        self.construct(name, {"enable_fd": False})
+
+    def get_n_in(self):
+        return 1
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(len(self.dA), 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.n, 1)
+
+    def _eig(self, s):
+        A = self.A0 + sum(si * Ai for si, Ai in zip(s, self.dA))
+        lam, V = np.linalg.eig(A)
+        order = np.argsort(-lam.real, kind="stable")[: self.n]
+        return lam, V, order
+
+    def eval(self, arg):
+        s = np.asarray(arg[0]).ravel()
+        lam, _, order = self._eig(s)
+        return [ca.DM(lam.real[order])]
+
+    def has_jacobian(self, *args):
+        return self.want_jac
+
+    def get_jacobian(self, name, inames, onames, opts):
+        cb = _RightmostJac(name, self)
+        self._jac_cb = cb  # keep it alive
+        return cb
+
+
+class _RightmostJac(ca.Callback):
+    def __init__(self, name, parent: _Rightmost):
+        ca.Callback.__init__(self)
+        self.parent = parent
+        self.construct(name, {"enable_fd": False})
+
+    def get_n_in(self):
+        return 2  # (s, nominal output)
+
+    def get_n_out(self):
+        return 1
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense(len(self.parent.dA), 1) if i == 0 else ca.Sparsity.dense(self.parent.n, 1)
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.parent.n, len(self.parent.dA))
+
+    def eval(self, arg):
+        s = np.asarray(arg[0]).ravel()
+        lam, V, order = self.parent._eig(s)
+        W = np.linalg.inv(V)
+        J = np.zeros((self.parent.n, len(self.parent.dA)))
+        for r, j in enumerate(order):
+            for i, Ai in enumerate(self.parent.dA):
+                J[r, i] = (W[j] @ Ai @ V[:, j]).real
+        return [ca.DM(J)]
+
+
+# --------------------------------------------------------------------------- symbolic pieces
+def _bins(prof: IrregularityProfile, n_bins: int):
+    """(wavenumbers, {channel: variance weight}) of log-spaced bins of the harmonics."""
+    W = prof.wavenumbers
+    edges = np.geomspace(W[0], W[-1] * (1 + 1e-9), n_bins + 1)
+    idx = np.clip(np.searchsorted(edges, W, side="right") - 1, 0, n_bins - 1)
+    keep = np.unique(idx)
+    Wb = np.array([np.exp(np.mean(np.log(W[idx == b]))) for b in keep])
+    wts = {ch: np.array([np.sum(prof.amplitudes[ch][idx == b] ** 2) / 2 for b in keep]) for ch in CHANNELS}
+    return Wb, wts
+
+
+def _mean_squares(Asym, Bsym, Csym, Dsym, model: VehicleModel, rows: dict[str, list[int]], speeds, prof, n_bins):
+    """Symbolic mean squares {group: MX} (mean over the rows of each group)."""
+    n = model.n_states
+    Wb, wts = _bins(prof, n_bins)
+    I = ca.DM.eye(n)
+    out = {g: 0 for g in rows}
+    all_rows = sorted({r for rs in rows.values() for r in rs})
+    Cr = Csym[all_rows, :]
+    Dr = Dsym[all_rows, :]
+    pos = {r: k for k, r in enumerate(all_rows)}
+    for V in speeds:
+        U = input_phasors(model, V, Wb)
+        chans = [ch for ch in CHANNELS if np.any(wts[ch]) and np.any(U[ch])]
+        for b, Om in enumerate(Wb):
+            om = V * Om
+            cols_r = ca.horzcat(*[ca.DM(U[ch][b].real) for ch in chans])
+            cols_i = ca.horzcat(*[ca.DM(U[ch][b].imag) for ch in chans])
+            M = ca.vertcat(ca.horzcat(-Asym, -om * I), ca.horzcat(om * I, -Asym))
+            rhs = ca.vertcat(ca.mtimes(Bsym, cols_r), ca.mtimes(Bsym, cols_i))
+            X = ca.solve(M, rhs)
+            Yr = ca.mtimes(Cr, X[:n, :]) + ca.mtimes(Dr, cols_r)
+            Yi = ca.mtimes(Cr, X[n:, :]) + ca.mtimes(Dr, cols_i)
+            w = ca.DM([wts[ch][b] for ch in chans]).T / len(speeds)
+            P = (Yr ** 2 + Yi ** 2) * ca.repmat(w, len(all_rows), 1)
+            for g, rs in rows.items():
+                out[g] = out[g] + ca.sum2(ca.sum1(P[[pos[r] for r in rs], :])) / len(rs)
+    return out
+
+
+def _groups(model: VehicleModel) -> dict[str, list[int]]:
+    names = model.output_names
+    return {"acc": [names.index("cabin.acc_z")],
+            "gap": [names.index(f"{s}.gap") for s in model.groups["sensors"]],
+            "current": [names.index(f"{l}.current") for l in model.loop_names()]}
+
+
+def _numeric_ms(model: VehicleModel, p: Params, speeds, grade) -> dict[str, float]:
+    """Exact (full harmonic grid) mean squares of the three groups."""
+    g = _groups(model)
+    outs = [model.output_names[r] for rs in g.values() for r in rs]
+    res = {k: 0.0 for k in g}
+    for V in speeds:
+        rr = random_response(model, V, outs, grade, p)
+        for k, rs in g.items():
+            res[k] += np.mean([rr.rms[model.output_names[r]] ** 2 for r in rs]) / len(speeds)
+    return res
+
+
+# --------------------------------------------------------------------------- main entry
+def redesign(spec: RedesignSpec | None = None, params: Params | None = None, verbose: bool = False) -> RedesignResult:
+    from . import linear
+
+    spec = spec or RedesignSpec()
+    spec.check()
+    p0 = params or default_params()
+    k0 = {g: p0[f"controller.{g}"] for g in spec.gains}
+    for g, v in k0.items():
+        if v == 0:
+            raise ParameterError(f"redesign: controller.{g} = 0 in the starting parameters; the gains are scaled "
+                                 f"by factors of their starting values, so a zero gain cannot move - leave it out "
+                                 f"of 'gains' or start from a nonzero value")
+    speeds = [v / 3.6 for v in spec.speeds_kmh]
+    prof = IrregularityProfile.synthesize(p0, spec.grade, 0)
+    model, (A0, B0, C0, D0), dM = affine_gain_model(p0, spec.model, spec.gains)
+    s = ca.MX.sym("s", len(spec.gains))  # gain factors k_i = s_i k_i0
+
+    def sym(idx, base):
+        M = ca.DM(base)
+        for i, g in enumerate(spec.gains):
+            M = M + (s[i] - 1) * k0[g] * ca.DM(dM[g][idx])
+        return M
+
+    A, B, C, D = (sym(i, b) for i, b in enumerate((A0, B0, C0, D0)))
+    ms = _mean_squares(A, B, C, D, model, _groups(model), speeds, prof, spec.n_bins)
+    ms0 = _numeric_ms(model, p0, speeds, spec.grade)
+    f_ms = ca.Function("ms", [s], [ms["acc"], ms["gap"], ms["current"]])
+    ones = np.ones(len(spec.gains))
+    binned0 = [float(v) for v in f_ms(ones)]
+    J = (spec.weight_acc * ms["acc"] / binned0[0] + spec.weight_gap * ms["gap"] / binned0[1]
+         + spec.weight_current * ms["current"] / binned0[2])
+    # constraints
+    cons, lbg, ubg, names = [], [], [], []
+    dA = [k0[g] * dM[g][0] for g in spec.gains]
+    eig_v = _Rightmost("rightmost_vehicle", A0 - sum(dA), dA, spec.n_eig)
+    cons.append(eig_v(s))
+    lbg += [-np.inf] * spec.n_eig
+    ubg += [-spec.sigma_min] * spec.n_eig
+    names += [f"spectral abscissa of the {spec.model} vehicle <= -{spec.sigma_min:g} 1/s"] * spec.n_eig
+    # the single loop: stability and sensitivity peak
+    sl, (a0, b0, c0, d0), dsl = affine_gain_model(p0, "single_loop", spec.gains, loop_gain=0.0)
+    _, (ac0, _, _, _), dslc = affine_gain_model(p0, "single_loop", spec.gains, loop_gain=1.0)
+    dAc = [k0[g] * dslc[g][0] for g in spec.gains]
+    eig_l = _Rightmost("rightmost_loop", ac0 - sum(dAc), dAc, 3)
+    cons.append(eig_l(s))
+    lbg += [-np.inf] * 3
+    ubg += [-spec.sigma_min] * 3
+    names += [f"spectral abscissa of the single loop <= -{spec.sigma_min:g} 1/s"] * 3
+    iu = sl.input_names.index("loop1.voltage")
+    iy = sl.output_names.index("loop1.voltage_ctrl")
+
+    def sym_l(idx, base):
+        M = ca.DM(base)
+        for i, g in enumerate(spec.gains):
+            M = M + (s[i] - 1) * k0[g] * ca.DM(dsl[g][idx])
+        return M
+
+    Al, Bl, Cl, Dl = (sym_l(i, b) for i, b in enumerate((a0, b0, c0, d0)))
+    Bl, Cl, Dl = Bl[:, iu], Cl[iy, :], Dl[iy, iu]
+    nl = sl.n_states
+    Il = ca.DM.eye(nl)
+    freqs = np.geomspace(0.3, 200.0, 120)
+    ms_bound = ca.MX.sym("ms_bound")  # 1 / Ms^2, a parameter: tightened if the exact check exceeds ms_max
+    for f in freqs:
+        om = 2 * math.pi * f
+        M = ca.vertcat(ca.horzcat(-Al, -om * Il), ca.horzcat(om * Il, -Al))
+        X = ca.solve(M, ca.vertcat(Bl, ca.DM.zeros(nl, 1)))
+        Gr = ca.mtimes(Cl, X[:nl]) + Dl
+        Gi = ca.mtimes(Cl, X[nl:])
+        # L = -G (negative-feedback convention): |1 + L|^2 = |1 - G|^2 >= 1 / Ms^2
+        cons.append((1 - Gr) ** 2 + Gi ** 2 - ms_bound)
+        lbg.append(0.0)
+        ubg.append(np.inf)
+        names.append(f"single-loop sensitivity peak <= {spec.ms_max:g} (at {f:.3g} Hz)")
+    if spec.current_rms_max_A is not None:
+        cons.append(ms["current"] * ms0["current"] / binned0[2])
+        lbg.append(-np.inf)
+        ubg.append(spec.current_rms_max_A ** 2)
+        names.append(f"RMS current <= {spec.current_rms_max_A:g} A")
+    g_all = ca.vertcat(*cons)
+    lo, hi = spec.factor_bounds
+    solver = ca.nlpsol("redesign", "ipopt", {"x": s, "f": J, "g": g_all, "p": ms_bound},
+                       {"ipopt.print_level": 5 if verbose else 0, "print_time": False,
+                        "ipopt.hessian_approximation": "limited-memory", "ipopt.max_iter": 200,
+                        "ipopt.tol": 1e-7, "ipopt.acceptable_tol": 1e-5, "ipopt.bound_relax_factor": 0.0,
+                        "ipopt.honor_original_bounds": "yes"})
+    gfun = ca.Function("g", [s, ms_bound], [g_all])
+    target = spec.ms_max
+    x_start = ones
+    for _attempt in range(5):
+        sol = solver(x0=x_start, p=1 / target ** 2, lbx=lo * ones, ubx=hi * ones, lbg=lbg, ubg=ubg)
+        st = solver.stats()
+        status = st["return_status"]
+        s_opt = np.asarray(sol["x"]).ravel()
+        gv = np.asarray(gfun(s_opt, 1 / target ** 2)).ravel()
+        lb, ub = np.array(lbg), np.array(ubg)
+        viol = np.maximum(lb - gv, gv - ub)
+        if not st["success"] or np.max(viol) > 1e-6:
+            worst = int(np.argmax(viol))
+            raise ParameterError(
+                f"redesign: no feasible controller found (IPOPT: {status}); the constraint that cannot be met is "
+                f"'{names[worst]}' (value {gv[worst]:.4g}, allowed [{lb[worst]:.4g}, {ub[worst]:.4g}]) - relax it "
+                f"or widen factor_bounds {spec.factor_bounds}")
+        # the grid can miss the exact peak: check it with the linear-analysis code, tighten if needed
+        k_try = {g: float(k0[g] * s_opt[i]) for i, g in enumerate(spec.gains)}
+        ms_exact = linear.loop_margins(build_vehicle(_with_gains(p0, k_try), "single_loop"))[0].sensitivity_peak
+        if ms_exact <= spec.ms_max:
+            break
+        target *= spec.ms_max / ms_exact * (1 - 1e-4)
+        x_start = s_opt
+    else:
+        raise ParameterError(f"redesign: the single-loop sensitivity peak {ms_exact:.4g} stays above ms_max = "
+                             f"{spec.ms_max:g} after 5 tightened solves; refine the frequency grid")
+    lam_g = np.asarray(sol["lam_g"]).ravel()
+    active = []
+    for k, nme in enumerate(names):
+        near = min(abs(gv[k] - lb[k]) if np.isfinite(lb[k]) else np.inf,
+                   abs(gv[k] - ub[k]) if np.isfinite(ub[k]) else np.inf)
+        if abs(lam_g[k]) > 1e-8 or near < 1e-6 * max(1.0, abs(gv[k])):
+            if nme not in active:
+                active.append(nme)
+    for i, g in enumerate(spec.gains):
+        if abs(s_opt[i] - lo) < 1e-6 or abs(s_opt[i] - hi) < 1e-6:
+            active.append(f"bound on {g} ({'lower' if abs(s_opt[i] - lo) < 1e-6 else 'upper'}: "
+                          f"{lo if abs(s_opt[i] - lo) < 1e-6 else hi:g} x Table value)")
+    k_new = {g: float(k0[g] * s_opt[i]) for i, g in enumerate(spec.gains)}
+    p1 = _with_gains(p0, k_new)
+    table = _before_after(p0, p1, spec, speeds)
+    J0 = float(ca.Function("J", [s], [J])(ones))
+    J1 = float(sol["f"])
+    return RedesignResult(k0, k_new, J0, J1, tuple(active), table, status, spec)
+
+
+def _before_after(p0: Params, p1: Params, spec: RedesignSpec, speeds) -> dict[str, dict[str, float]]:
+    """Margins, eigenvalues, RMS values and comfort of both controllers, recomputed by the
+    linear-analysis and random-response code (full harmonic grid)."""
+    from . import comfort, linear
+
+    rows: dict[str, dict[str, float]] = {}
+    for tag, p in (("before", p0), ("after", p1)):
+        m = build_vehicle(p, spec.model)
+        sl = build_vehicle(p, "single_loop")
+        ev = np.linalg.eigvals(m.A)
+
+        def put(k, v, tag=tag):
+            rows.setdefault(k, {})[tag] = float(v)
+
+        for g in GAINS:
+            put(f"controller.{g}", p[f"controller.{g}"])
+        put(f"spectral abscissa, {spec.model} vehicle [1/s]", ev.real.max())
+        put("spectral abscissa, single loop [1/s]", np.linalg.eigvals(sl.A).real.max())
+        lm = linear.loop_margins(sl)[0]
+        put("single loop: sensitivity peak", lm.sensitivity_peak)
+        put("single loop: phase margin [deg]", lm.phase_margin_deg)
+        put("single loop: lower gain margin [dB]", lm.gain_margin_low_db)
+        put("single loop: delay margin [ms]", 1e3 * lm.delay_margin_s)
+        ms = _numeric_ms(m, p, speeds, spec.grade)
+        put("RMS cabin vertical acceleration [m/s^2]", math.sqrt(ms["acc"]))
+        put("RMS gap deviation (mean over sensors) [mm]", 1e3 * math.sqrt(ms["gap"]))
+        put("RMS current deviation (mean over loops) [A]", math.sqrt(ms["current"]))
+        V = speeds[0]
+        rr = random_response(m, V, ["cabin.acc_z"], spec.grade, p)
+        put(f"ISO 2631-1 W_k RMS, cabin, {V * 3.6:g} km/h [m/s^2]",
+            comfort.weighted_rms_from_psd(rr.freq_hz, rr.psd_of("cabin.acc_z"), "Wk"))
+    return rows
+
+
+def write_controller_toml(result: RedesignResult, params: Params, path: str | Path) -> Path:
+    """The redesigned controller as a ``[controller]`` parameter file that every command
+    accepts with ``--params``."""
+    path = Path(path)
+    lines = [f"# UTM controller redesigned by maglev_ctrl (objective {result.objective_before:.4g} -> "
+             f"{result.objective_after:.4g}; active: {'; '.join(result.active_constraints) or 'none'})", "",
+             "[controller]"]
+    for k in ("k1", "k2", "k3", "k4", "k5", "T1", "T2", "T3", "T4", "T5", "V1", "V2", "V3"):
+        key = f"controller.{k}"
+        v = result.gains_after.get(k, params[key])
+        src = ("redesign: " + ", ".join(f"{n}={getattr(result.spec, n)!r}" for n in
+                                        ("speeds_kmh", "grade", "model", "sigma_min", "ms_max",
+                                         "current_rms_max_A"))) if k in result.gains_after else params.sources[key]
+        lines.append(f'{k} = {{ value = {float(v)!r}, unit = "{params.units[key]}", source = "{src}" }}')
+    key = "controller.acceleration_signal"
+    lines.append(f'acceleration_signal = {{ value = "{params[key]}", unit = "-", source = "{params.sources[key]}" }}')
+    path.write_text("\n".join(lines) + "\n")
+    tomllib.loads(path.read_text())  # must parse
+    return path

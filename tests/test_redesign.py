@@ -1,0 +1,116 @@
+"""Controller gain redesign: the affine gain model, the eigenvalue derivatives, and a
+redesign from Table 3 whose constraints are verified independently."""
+
+from __future__ import annotations
+
+import json
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from maglev_ctrl import linear
+from maglev_ctrl.cli import main
+from maglev_ctrl.params import ParameterError, default_params, load_params
+from maglev_ctrl.random_response import random_response
+from maglev_ctrl.redesign import RedesignSpec, _Rightmost, affine_gain_model, redesign
+from maglev_ctrl.vehicle import build_vehicle
+
+SPEC = RedesignSpec(model="2d", sigma_min=0.05, ms_max=1.5)
+
+
+def test_model_is_affine_in_the_gains():
+    """A(k0 + d) built from scratch equals A0 + sum d_i A_i (the decomposition is exact)."""
+    p = default_params()
+    gains = ("k1", "k2", "k4", "k5")
+    m0, (A0, B0, C0, D0), dM = affine_gain_model(p, "2d", gains)
+    d = {"k1": 7.0, "k2": -120.0, "k4": 9000.0, "k5": -15000.0}
+    m1 = build_vehicle(p.with_overrides({f"controller.{g}": p[f"controller.{g}"] + v for g, v in d.items()}), "2d")
+    for idx, (M1, M0) in enumerate(zip((m1.A, m1.B, m1.C, m1.D), (A0, B0, C0, D0))):
+        pred = M0 + sum(v * dM[g][idx] for g, v in d.items())
+        np.testing.assert_allclose(pred, M1, atol=1e-9 * max(1.0, np.abs(M1).max()))
+
+
+def test_eigenvalue_derivatives():
+    """The callback's Jacobian (w^H dA v) against central differences of the eigenvalues."""
+    rng = np.random.default_rng(3)
+    A0 = rng.normal(size=(6, 6)) - 3 * np.eye(6)
+    dA = [rng.normal(size=(6, 6)) for _ in range(2)]
+    f = _Rightmost("r", A0, dA, 3)
+    s = ca.MX.sym("s", 2)
+    J = ca.Function("J", [s], [ca.jacobian(f(s), s)])
+    s0 = np.array([0.3, -0.2])
+    Jn = np.array(J(s0))
+    h = 1e-6
+    fd = np.column_stack([(np.array(f(s0 + h * e)) - np.array(f(s0 - h * e))).ravel() / (2 * h) for e in np.eye(2)])
+    np.testing.assert_allclose(Jn, fd, rtol=1e-5, atol=1e-7)
+
+
+@pytest.fixture(scope="module")
+def result():
+    return redesign(SPEC)
+
+
+def test_redesign_improves_and_constraints_hold_independently(result):
+    assert result.objective_after < result.objective_before * 0.98
+    p = default_params().with_overrides({f"controller.{g}": v for g, v in result.gains_after.items()})
+    # eigenvalues, recomputed on the redesigned models (2D, 3D and the single loop)
+    for kind in ("2d", "single_loop"):
+        assert np.linalg.eigvals(build_vehicle(p, kind).A).real.max() <= -SPEC.sigma_min + 1e-9, kind
+    assert np.linalg.eigvals(build_vehicle(p, "3d").A).real.max() < 0
+    # the single loop's sensitivity peak by the margin code
+    lm = linear.loop_margins(build_vehicle(p, "single_loop"))[0]
+    assert lm.sensitivity_peak <= SPEC.ms_max
+    # gain bounds
+    lo, hi = SPEC.factor_bounds
+    for g, v in result.gains_after.items():
+        assert lo - 1e-9 <= v / result.gains_before[g] <= hi + 1e-9
+    # the optimiser's reduced-grid mean squares against the full random response
+    rr = random_response(build_vehicle(p, "2d"), 300 / 3.6, ["bogie1.sensor1.gap", "cabin.acc_z"], "normal")
+    t = result.table
+    assert t["RMS gap deviation (mean over sensors) [mm]"]["after"] == pytest.approx(
+        1e3 * rr.rms["bogie1.sensor1.gap"], rel=0.05)
+    assert t["RMS cabin vertical acceleration [m/s^2]"]["after"] == pytest.approx(rr.rms["cabin.acc_z"], rel=1e-9)
+
+
+def test_redesigned_rms_by_time_simulation(result):
+    """RMS of the redesigned 2D vehicle on a rigid track at 300 km/h, by time simulation
+    (seed 1, 2000 m after 500 m of start-up) against the frequency domain: within 5 %."""
+    from maglev_ctrl.scenario import load_scenario
+    from maglev_ctrl.simulate import Simulation
+
+    p = default_params().with_overrides({f"controller.{g}": v for g, v in result.gains_after.items()})
+    outs = ["bogie1.sensor1.gap", "bogie1.loop1.current", "cabin.acc_z"]
+    sc = load_scenario(overrides={"scenario.model": "2d", "scenario.layout.rigid_track": True,
+                                  "scenario.layout.run_in_m": 2500.0, "scenario.layout.run_out_m": 0.0,
+                                  "scenario.output.vehicle_channels": outs})
+    r = Simulation(sc, p, progress=False).run()
+    w = r["vehicle1.position"] > 500.0
+    rr = random_response(build_vehicle(p, "2d"), 300 / 3.6, outs, "normal")
+    for o in outs:
+        assert np.sqrt(np.mean(r[f"vehicle1.{o}"][w] ** 2)) == pytest.approx(rr.rms[o], rel=0.05), o
+
+
+def test_infeasible_constraint_is_named():
+    with pytest.raises(ParameterError, match="cannot be met is 'spectral abscissa"):
+        redesign(RedesignSpec(model="2d", sigma_min=20.0))
+
+
+def test_bad_spec():
+    with pytest.raises(ParameterError, match="controller.k3 = 0"):
+        redesign(RedesignSpec(model="2d", gains=("k1", "k3")))
+    with pytest.raises(ParameterError, match="ms_max"):
+        redesign(RedesignSpec(model="2d", ms_max=0.9))
+
+
+def test_cli_writes_a_controller_file_every_command_accepts(tmp_path, capsys):
+    out = tmp_path / "ctrl.toml"
+    rc = main(["redesign", "--model", "2d", "--constraint", "ms_max=1.5", "--out", str(out), "--json"])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 0 and doc["objective_after"] < doc["objective_before"]
+    p = load_params([out])
+    for g, v in doc["gains_after"].items():
+        assert p[f"controller.{g}"] == pytest.approx(v, rel=1e-12)
+    assert "redesign" in p.sources["controller.k1"]
+    rc = main(["stability", "--model", "2d", "--params", str(out), "--json", "--no-disk-margin"])
+    assert rc == 0 and json.loads(capsys.readouterr().out)["stable"] is True
