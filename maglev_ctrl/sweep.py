@@ -88,8 +88,13 @@ class SweepSpec:
                 "axes": {k: list(v) for k, v in self.axes}, "channels": list(self.channels)}
 
 
-def run_id(overrides: Mapping[str, Any]) -> str:
-    return hashlib.sha1(json.dumps(overrides, sort_keys=True).encode()).hexdigest()[:12]
+def run_id(overrides: Mapping[str, Any], spec: "SweepSpec | None" = None) -> str:
+    """Identity of a run: its overrides and the sweep's common configuration (scenario
+    file, parameter files, common --set values), so that --resume never reuses a row made
+    with another configuration."""
+    base = {} if spec is None else {"scenario_file": spec.scenario_file, "param_files": list(spec.param_files),
+                                    "base_overrides": list(spec.base_overrides)}
+    return hashlib.sha1(json.dumps([base, overrides], sort_keys=True).encode()).hexdigest()[:12]
 
 
 def _toml(v: Any) -> str:
@@ -108,7 +113,7 @@ def run_one(spec: SweepSpec, overrides: Mapping[str, Any]) -> dict[str, Any]:
     from .simulate import Simulation
 
     t0 = time.perf_counter()
-    row: dict[str, Any] = {"run_id": run_id(overrides), **{k: v for k, v in overrides.items()}}
+    row: dict[str, Any] = {"run_id": run_id(overrides, spec), **{k: v for k, v in overrides.items()}}
     sets = list(spec.base_overrides) + [f"{k}={_toml(v)}" for k, v in overrides.items()]
     sc_sets = [s for s in sets if s.startswith("scenario.")]
     par_sets = [s for s in sets if not s.startswith("scenario.")]
@@ -165,15 +170,18 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, workers: int = 1, resume: bo
     done: dict[str, dict] = {}
     if resume and table_path.exists():
         old_meta = json.loads((out / "sweep.json").read_text()) if (out / "sweep.json").exists() else {}
-        if old_meta.get("spec", {}).get("channels") not in (None, list(spec.channels)):
-            raise ParameterError(f"{table_path}: --resume with other channels than the table holds "
-                                 f"({old_meta['spec']['channels']}); expected the same sweep")
+        old_spec, new_spec = old_meta.get("spec", {}), spec.to_dict()
+        for key in ("scenario_file", "param_files", "base_overrides", "channels"):
+            if key in old_spec and old_spec[key] != new_spec[key]:
+                raise ParameterError(f"{table_path}: --resume with another {key} ({new_spec[key]!r}) than the table "
+                                     f"was made with ({old_spec[key]!r}); expected the same sweep, or a new "
+                                     f"output directory")
         done = {r["run_id"]: r for r in read_table(table_path)}
     else:
         with open(table_path, "w", newline="") as fh:
             csv.writer(fh).writerow(cols)
     (out / "sweep.json").write_text(json.dumps(meta, indent=1))
-    todo = [r for r in runs if run_id(r) not in done]
+    todo = [r for r in runs if run_id(r, spec) not in done]
     show = sys.stderr.isatty() if progress is None else progress
     n_total, n_done = len(runs), len(runs) - len(todo)
     t0 = time.perf_counter()
@@ -209,5 +217,5 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, workers: int = 1, resume: bo
         if show:
             print("", file=sys.stderr)
     rows = read_table(table_path)
-    order = {run_id(r): k for k, r in enumerate(runs)}
+    order = {run_id(r, spec): k for k, r in enumerate(runs)}
     return sorted(rows, key=lambda r: order.get(r["run_id"], len(order)))

@@ -134,3 +134,12 @@ def test_dask_cluster_gives_the_local_table(tmp_path):
             distributed.Client(cl) as client:
         remote = sweep.run_sweep(s, tmp_path / "dask", client=client, progress=False)
     assert strip(remote) == strip(local)
+
+
+def test_resume_refuses_another_configuration(tmp_path):
+    sweep.run_sweep(spec(speeds=(200.0,)), tmp_path, workers=1, progress=False)
+    b = sweep.SweepSpec((200.0,), base_overrides=BASE + ("controller.k4=30000",))
+    with pytest.raises(ParameterError, match="another base_overrides"):
+        sweep.run_sweep(b, tmp_path, workers=1, resume=True, progress=False)
+    assert sweep.run_id({"scenario.speed_kmh": 200.0}, b) != sweep.run_id({"scenario.speed_kmh": 200.0},
+                                                                          spec(speeds=(200.0,)))
