@@ -103,11 +103,13 @@ def fig24(workers, resume):
             "scenario.layout.run_out_m=25.0", 'scenario.output.vehicle_channels=["cabin"]',
             "scenario.output.girder_points=[0.5]", f"vehicle.suspension.c_vertical={c}"),
             channels=("vehicle1.cabin.acc_z", "vehicle1.cabin.acc_pitch"))
-        tables[label] = sweep.run_sweep(spec, OUT / f"fig24_{label.replace('/', '_')}", workers=workers,
-                                        resume=resume)
+        d = OUT / f"fig24_{label.replace('/', '_')}"
+        tables[label] = sweep.read_table(d / "sweep.csv") if PLOT_ONLY else sweep.run_sweep(
+            spec, d, workers=workers, resume=resume)
     pred = resonance.predict(load_scenario(overrides={"scenario.layout.n_spans": 10, "scenario.model": "2d"}))
     fig, axs = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for label, t in tables.items():
+        t = sorted(t, key=lambda r: float(r["scenario.speed_kmh"]))
         v = [float(r["scenario.speed_kmh"]) for r in t]
         for ax, ch in zip(axs, ("vehicle1.cabin.acc_z", "vehicle1.cabin.acc_pitch")):
             ax.plot(v, [float(r[f"max_abs:{ch}"]) for r in t], "o-", ms=3, label=label)
@@ -125,6 +127,8 @@ def fig24(workers, resume):
     plt.close(fig)
 
 
+PLOT_ONLY = False
+
 FIGS = {"fig12": fig12, "fig15": fig15, "fig17": fig17, "fig20": fig20, "fig24": fig24}
 
 
@@ -133,7 +137,10 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default=",".join(FIGS))
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--plot-only", action="store_true", help="fig24: redraw from the stored tables")
     a = ap.parse_args()
+    global PLOT_ONLY
+    PLOT_ONLY = a.plot_only
     OUT.mkdir(parents=True, exist_ok=True)
     for name in a.only.split(","):
         print(f"== {name}", file=sys.stderr, flush=True)
