@@ -143,3 +143,35 @@ def test_resume_refuses_another_configuration(tmp_path):
         sweep.run_sweep(b, tmp_path, workers=1, resume=True, progress=False)
     assert sweep.run_id({"scenario.speed_kmh": 200.0}, b) != sweep.run_id({"scenario.speed_kmh": 200.0},
                                                                           spec(speeds=(200.0,)))
+
+
+def test_killed_sweep_resumes_to_the_uninterrupted_table(tmp_path):
+    """A sweep process killed (SIGKILL) after its first finished run, then resumed, gives
+    the same table as a sweep that ran through."""
+    import csv
+    import subprocess
+    import sys
+    import time
+
+    args = ["sweep", "--speeds", "150,250,350", "--workers", "1", *[a for b in BASE for a in ("--set", b)]]
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "maglev_ctrl.cli", *args, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    table = out / "sweep.csv"
+    t0 = time.time()
+    while time.time() - t0 < 300:
+        if table.exists() and len(table.read_text().splitlines()) >= 2:
+            break
+        time.sleep(0.05)
+    proc.kill()
+    proc.wait()
+    n_before = len(table.read_text().splitlines()) - 1
+    assert 1 <= n_before < 3, n_before
+    assert main([*args, "--out", str(out), "--resume"]) == 0
+    assert main([*args, "--out", str(tmp_path / "through")]) == 0
+
+    def rows(p):
+        with open(p / "sweep.csv", newline="") as fh:
+            return sorted((tuple((k, v) for k, v in r.items() if k != "wall_s") for r in csv.DictReader(fh)))
+
+    assert rows(out) == rows(tmp_path / "through")
