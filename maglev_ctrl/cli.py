@@ -233,6 +233,22 @@ def cmd_redesign(args) -> int:
     from .sweep import parse_range
 
     p = load_params(args.params, args.set)
+    if args.place:
+        targets = []
+        for t in args.place:
+            try:
+                f, z = (float(x) for x in t.split(":"))
+            except ValueError:
+                raise ParameterError(f"--place: {t!r}; expected F_HZ:DAMPING, e.g. 12:0.7") from None
+            targets.append(rd.target_pole(f, z))
+        pr = rd.place_loop_poles(targets, p, tuple(g.strip() for g in args.gains.split(",")))
+        out = rd.write_controller_toml(pr, p, args.out) if args.out else None
+        doc = {"route": "pole placement (single loop)", "gains_before": pr.gains_before,
+               "gains_after": pr.gains_after, "targets": [[t.real, t.imag] for t in pr.targets],
+               "iterations": pr.iterations, "controller_file": str(out) if out else None}
+        print(json.dumps(_jsonable(doc), indent=1) if args.json else
+              "\n".join(f"{k}: {v}" for k, v in doc.items()))
+        return 0
     kw = {"model": args.model, "grade": args.grade, "gains": tuple(g.strip() for g in args.gains.split(",")),
           "speeds_kmh": tuple(parse_range(args.speeds))}
     kw.update(_kv_list(args.objective, "objective", {"acc": "weight_acc", "gap": "weight_gap",
@@ -334,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "current_rms_max_A (default none)")
     sp.add_argument("--factor-bounds", metavar="LO,HI", help="each gain within [LO, HI] x its start value "
                                                              "(default 0.25,4)")
+    sp.add_argument("--place", action="append", default=[], metavar="F_HZ:DAMPING",
+                    help="classical route instead of the optimisation: move the single loop's nearest pole pair "
+                         "to this frequency and damping (repeatable)")
     sp.add_argument("--out", metavar="FILE", help="write the redesigned [controller] parameter file")
     sp.add_argument("--json", action="store_true", help="print only a JSON document on stdout")
     sp.set_defaults(func=cmd_redesign)

@@ -35,7 +35,8 @@ from .params import ParameterError, Params, default_params
 from .random_response import input_phasors, random_response
 from .vehicle import VehicleModel, build_vehicle
 
-__all__ = ["RedesignSpec", "RedesignResult", "redesign", "affine_gain_model", "write_controller_toml"]
+__all__ = ["RedesignSpec", "RedesignResult", "redesign", "affine_gain_model", "write_controller_toml",
+           "place_loop_poles", "target_pole", "PlacementResult"]
 
 GAINS = ("k1", "k2", "k3", "k4", "k5")
 
@@ -406,22 +407,94 @@ def _before_after(p0: Params, p1: Params, spec: RedesignSpec, speeds) -> dict[st
     return rows
 
 
-def write_controller_toml(result: RedesignResult, params: Params, path: str | Path) -> Path:
+def write_controller_toml(result: "RedesignResult | PlacementResult", params: Params, path: str | Path) -> Path:
     """The redesigned controller as a ``[controller]`` parameter file that every command
     accepts with ``--params``."""
     path = Path(path)
-    lines = [f"# UTM controller redesigned by maglev_ctrl (objective {result.objective_before:.4g} -> "
-             f"{result.objective_after:.4g}; active: {'; '.join(result.active_constraints) or 'none'})", "",
-             "[controller]"]
+    if isinstance(result, RedesignResult):
+        header = (f"objective {result.objective_before:.4g} -> {result.objective_after:.4g}; active: "
+                  f"{'; '.join(result.active_constraints) or 'none'}")
+        source = "redesign: " + ", ".join(f"{n}={getattr(result.spec, n)!r}" for n in
+                                          ("speeds_kmh", "grade", "model", "sigma_min", "ms_max",
+                                           "current_rms_max_A"))
+    else:
+        header = "single-loop poles placed at " + ", ".join(f"{t:.4g}" for t in result.targets)
+        source = "redesign: pole placement of the single loop at " + ", ".join(f"{t:.6g}" for t in result.targets)
+    lines = [f"# UTM controller redesigned by maglev_ctrl ({header})", "", "[controller]"]
     for k in ("k1", "k2", "k3", "k4", "k5", "T1", "T2", "T3", "T4", "T5", "V1", "V2", "V3"):
         key = f"controller.{k}"
         v = result.gains_after.get(k, params[key])
-        src = ("redesign: " + ", ".join(f"{n}={getattr(result.spec, n)!r}" for n in
-                                        ("speeds_kmh", "grade", "model", "sigma_min", "ms_max",
-                                         "current_rms_max_A"))) if k in result.gains_after else params.sources[key]
+        src = source if k in result.gains_after else params.sources[key]
         lines.append(f'{k} = {{ value = {float(v)!r}, unit = "{params.units[key]}", source = "{src}" }}')
     key = "controller.acceleration_signal"
     lines.append(f'acceleration_signal = {{ value = "{params[key]}", unit = "-", source = "{params.sources[key]}" }}')
     path.write_text("\n".join(lines) + "\n")
     tomllib.loads(path.read_text())  # must parse
     return path
+
+
+# --------------------------------------------------------------------------- classical route
+@dataclass(frozen=True)
+class PlacementResult:
+    gains_before: dict[str, float]
+    gains_after: dict[str, float]
+    targets: tuple[complex, ...]
+    poles_before: tuple[complex, ...]
+    poles_after: tuple[complex, ...]
+    iterations: int
+
+
+def target_pole(freq_hz: float, damping: float) -> complex:
+    """The upper pole of a pair with natural frequency ``freq_hz`` and damping ratio."""
+    if not freq_hz > 0 or not 0 < damping < 1:
+        raise ParameterError(f"pole target {freq_hz!r} Hz, damping {damping!r}; expected f > 0 and 0 < damping < 1")
+    w = 2 * math.pi * freq_hz
+    return complex(-damping * w, w * math.sqrt(1 - damping ** 2))
+
+
+def place_loop_poles(targets: Sequence[complex], params: Params | None = None,
+                     gains: Sequence[str] = ("k1", "k2", "k4", "k5"), max_iter: int = 50) -> PlacementResult:
+    """The classical route: move the single levitation loop's dominant poles (each target
+    the upper pole of a pair) onto targets by changing the gains, with the least change
+    (minimum-norm Gauss-Newton on the relative gain changes, exact eigenvalue
+    derivatives).  The other poles go where they go: check them (and the vehicle) after."""
+    p0 = params or default_params()
+    k0 = {g: p0[f"controller.{g}"] for g in gains}
+    if any(v == 0 for v in k0.values()):
+        raise ParameterError(f"place_loop_poles: a gain among {list(gains)} is 0; expected nonzero start values")
+    if 2 * len(targets) > len(gains):
+        raise ParameterError(f"place_loop_poles: {len(targets)} pole pairs need at least {2 * len(targets)} gains, "
+                             f"got {list(gains)}")
+    _, (A0, _, _, _), dM = affine_gain_model(p0, "single_loop", gains)
+    dA = [k0[g] * dM[g][0] for g in gains]
+    s = np.ones(len(gains))
+
+    def eig(sv):
+        lam, V = np.linalg.eig(A0 + sum((si - 1) * Ai for si, Ai in zip(sv, dA)))
+        return lam, V
+
+    lam0, _ = eig(s)
+    # follow the poles nearest to the targets from the start
+    idx = [int(np.argmin(np.abs(lam0 - t))) for t in targets]
+    cur = [lam0[i] for i in idx]
+    for it in range(1, max_iter + 1):
+        lam, V = eig(s)
+        W = np.linalg.inv(V)
+        sel = [int(np.argmin(np.abs(lam - c))) for c in cur]
+        cur = [lam[j] for j in sel]
+        r = np.concatenate([[(c - t).real, (c - t).imag] for c, t in zip(cur, targets)])
+        if np.max(np.abs(r)) < 1e-10 * max(abs(t) for t in targets):
+            break
+        J = np.array([[(W[j] @ Ai @ V[:, j]) for Ai in dA] for j in sel])  # complex (n_t, n_g)
+        Jr = np.vstack([np.vstack([row.real, row.imag]) for row in J])
+        step = -np.linalg.pinv(Jr) @ r
+        s = s + step * min(1.0, 0.5 / max(1e-12, np.max(np.abs(step))))
+    else:
+        raise ParameterError(f"place_loop_poles: no gains place the poles at {list(targets)} within {max_iter} "
+                             f"iterations (reached {cur}); choose targets nearer the present poles")
+    lam, _ = eig(s)
+    if lam.real.max() >= 0:
+        raise ParameterError(f"place_loop_poles: the targets are met but another pole of the loop is unstable "
+                             f"({lam[np.argmax(lam.real)]:.4g}); choose other targets")
+    return PlacementResult(k0, {g: float(k0[g] * si) for g, si in zip(gains, s)}, tuple(targets),
+                           tuple(lam0), tuple(lam), it)

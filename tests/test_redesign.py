@@ -114,3 +114,19 @@ def test_cli_writes_a_controller_file_every_command_accepts(tmp_path, capsys):
     assert "redesign" in p.sources["controller.k1"]
     rc = main(["stability", "--model", "2d", "--params", str(out), "--json", "--no-disk-margin"])
     assert rc == 0 and json.loads(capsys.readouterr().out)["stable"] is True
+
+
+def test_classical_pole_placement():
+    """Move the loop's levitation pair (11.27 Hz, damping 0.45) to 12 Hz, damping 0.7:
+    the redesigned single loop has that pole exactly and stays stable."""
+    from maglev_ctrl.redesign import place_loop_poles, target_pole
+
+    t = target_pole(12.0, 0.7)
+    res = place_loop_poles([t])
+    p = default_params().with_overrides({f"controller.{g}": v for g, v in res.gains_after.items()})
+    ev = np.linalg.eigvals(build_vehicle(p, "single_loop").A)
+    assert np.min(np.abs(ev - t)) < 1e-8 * abs(t)
+    assert ev.real.max() < 0
+    assert np.linalg.eigvals(build_vehicle(p, "2d").A).real.max() < 0
+    with pytest.raises(ParameterError, match="damping"):
+        target_pole(10.0, 1.5)
