@@ -39,7 +39,9 @@ def fig12(workers, resume):
                                                       'scenario.output.vehicle_channels=["gaps", "cabin"]'),
                                axes=(("scenario.irregularity.grade", ("good", "normal", "poor")),),
                                channels=("span1.mid.deflection",))
-        rows = sweep.run_sweep(spec, OUT / f"fig12_{model}", workers=workers, resume=resume)
+        d = OUT / f"fig12_{model}"
+        rows = sweep.read_table(d / "sweep.csv") if PLOT_ONLY else sweep.run_sweep(spec, d, workers=workers,
+                                                                                   resume=resume)
         fig = plot_sweep(rows, cols, (), group_by="scenario.irregularity.grade",
                          title=f"Fig. 12: one vehicle over a 25 m girder, {model.upper()} model")
         fig.savefig(OUT / f"fig12_{model}.png", dpi=110)
@@ -50,7 +52,8 @@ def train_sweep(name, spacing, workers, resume, title):
     spec = sweep.SweepSpec(SPEEDS, TRAIN, base_overrides=(f"scenario.vehicle_spacing_m={spacing}",),
                            channels=("span1.mid.deflection", "span1.mid.acceleration", "span1.quarter.deflection",
                                      "span1.quarter.acceleration", "vehicle1.cabin.acc_z", "vehicle10.cabin.acc_z"))
-    rows = sweep.run_sweep(spec, OUT / name, workers=workers, resume=resume)
+    rows = (sweep.read_table(OUT / name / "sweep.csv") if PLOT_ONLY else
+            sweep.run_sweep(spec, OUT / name, workers=workers, resume=resume))
     pred = resonance.predict(load_scenario(TRAIN, [f"scenario.vehicle_spacing_m={spacing}"]))
     cols = [f"max_abs:{c}" for c in spec.channels[:4]] + ["girder_midspan_lateral_max_m"]
     fig = plot_sweep(rows, cols, pred, title=title)
@@ -137,7 +140,7 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--only", default=",".join(FIGS))
     ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--plot-only", action="store_true", help="fig24: redraw from the stored tables")
+    ap.add_argument("--plot-only", action="store_true", help="redraw the sweep figures from the stored tables")
     a = ap.parse_args()
     global PLOT_ONLY
     PLOT_ONLY = a.plot_only

@@ -97,11 +97,16 @@ def plot_sweep(rows: Sequence[Mapping[str, str]], columns: Sequence[str], predic
             continue
         groups.setdefault(str(r.get(group_by, "")) if group_by else "", []).append(r)
     vmax = max((float(r["scenario.speed_kmh"]) for r in rows), default=1.0)
+    any_invalid = False
     for ax, col in zip(axs[:, 0], columns):
         for g, rs in groups.items():
             rs = sorted(rs, key=lambda r: float(r["scenario.speed_kmh"]))
             ax.plot([float(r["scenario.speed_kmh"]) for r in rs], [float(r[col]) for r in rs], "o-", ms=3, lw=1,
                     label=g or None)
+            bad = [r for r in rs if r.get("status") == "invalid"]
+            if bad:  # gap contact or gap >= 2 z_o: the linear model is outside its range there
+                any_invalid = True
+                ax.plot([float(r["scenario.speed_kmh"]) for r in bad], [float(r[col]) for r in bad], "rx", ms=6)
         for pr in predicted:
             if pr.speed_kmh > vmax * 1.02 or not pr.phenomenon.startswith(("girder", "vehicle")):
                 continue
@@ -112,7 +117,8 @@ def plot_sweep(rows: Sequence[Mapping[str, str]], columns: Sequence[str], predic
         ax.grid(alpha=0.3)
         if group_by and len(groups) > 1:
             ax.legend(fontsize=7, title=group_by, title_fontsize=7)
-    axs[-1, 0].set_xlabel("speed [km/h]")
+    axs[-1, 0].set_xlabel("speed [km/h]" + ("   (red x: physically invalid run, gap limits reached)"
+                                             if any_invalid else ""))
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
