@@ -10,6 +10,7 @@ with the paper's statement it reproduces.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -21,13 +22,14 @@ import numpy as np  # noqa: E402
 
 from maglev_ctrl import resonance, sweep  # noqa: E402
 from maglev_ctrl.analysis import passage_peaks, plot_sweep  # noqa: E402
-from maglev_ctrl.params import default_params, models_dir  # noqa: E402
+from maglev_ctrl.params import default_params  # noqa: E402
 from maglev_ctrl.scenario import load_scenario  # noqa: E402
 from maglev_ctrl.simulate import run  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "figures"
 SPEEDS = tuple(sweep.parse_range("20:500:10"))
-TRAIN = str(models_dir() / "train_sec53.toml")
+ROOT = Path(__file__).resolve().parents[1]
+TRAIN = "models/train_sec53.toml"  # relative to the repository root (the script runs from there)
 
 
 def fig12(workers, resume):
@@ -145,6 +147,7 @@ def main() -> int:
     global PLOT_ONLY
     PLOT_ONLY = a.plot_only
     OUT.mkdir(parents=True, exist_ok=True)
+    os.chdir(ROOT)
     for name in a.only.split(","):
         print(f"== {name}", file=sys.stderr, flush=True)
         FIGS[name](a.workers, a.resume)

@@ -239,6 +239,14 @@ def _numeric_ms(model: VehicleModel, p: Params, speeds, grade) -> dict[str, floa
     return res
 
 
+def _affine(s, gains, k0, base, dM, idx):
+    """``M(s) = M0 + sum_i (s_i - 1) k_i0 dM_i`` (matrix ``idx`` of A, B, C, D)."""
+    M = ca.DM(base)
+    for i, g in enumerate(gains):
+        M = M + (s[i] - 1) * k0[g] * ca.DM(dM[g][idx])
+    return M
+
+
 # --------------------------------------------------------------------------- main entry
 def redesign(spec: RedesignSpec | None = None, params: Params | None = None, verbose: bool = False) -> RedesignResult:
     from . import linear
@@ -257,13 +265,7 @@ def redesign(spec: RedesignSpec | None = None, params: Params | None = None, ver
     model, (A0, B0, C0, D0), dM = affine_gain_model(p0, spec.model, spec.gains)
     s = ca.MX.sym("s", len(spec.gains))  # gain factors k_i = s_i k_i0
 
-    def sym(idx, base):
-        M = ca.DM(base)
-        for i, g in enumerate(spec.gains):
-            M = M + (s[i] - 1) * k0[g] * ca.DM(dM[g][idx])
-        return M
-
-    A, B, C, D = (sym(i, b) for i, b in enumerate((A0, B0, C0, D0)))
+    A, B, C, D = (_affine(s, spec.gains, k0, b, dM, i) for i, b in enumerate((A0, B0, C0, D0)))
     ms = _mean_squares(A, B, C, D, model, _groups(model), speeds, prof, spec.n_bins)
     ms0 = _numeric_ms(model, p0, speeds, spec.grade)
     f_ms = ca.Function("ms", [s], [ms["acc"], ms["gap"], ms["current"]])
@@ -291,13 +293,7 @@ def redesign(spec: RedesignSpec | None = None, params: Params | None = None, ver
     iu = sl.input_names.index("loop1.voltage")
     iy = sl.output_names.index("loop1.voltage_ctrl")
 
-    def sym_l(idx, base):
-        M = ca.DM(base)
-        for i, g in enumerate(spec.gains):
-            M = M + (s[i] - 1) * k0[g] * ca.DM(dsl[g][idx])
-        return M
-
-    Al, Bl, Cl, Dl = (sym_l(i, b) for i, b in enumerate((a0, b0, c0, d0)))
+    Al, Bl, Cl, Dl = (_affine(s, spec.gains, k0, b, dsl, i) for i, b in enumerate((a0, b0, c0, d0)))
     Bl, Cl, Dl = Bl[:, iu], Cl[iy, :], Dl[iy, iu]
     nl = sl.n_states
     Il = ca.DM.eye(nl)
