@@ -39,12 +39,22 @@ def main() -> int:
         t0 = time.perf_counter()
         rows_s = sweep.run_sweep(spec, Path(tmp) / "ser", workers=1, progress=False)
         t_ser = time.perf_counter() - t0
-    strip = lambda rows: [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
-    same = strip(rows_p) == strip(rows_s)
+    # the workers run with one BLAS thread, the single process with the default: the tables
+    # agree to rounding (summation order), so compare numbers with a relative tolerance
+    worst = 0.0
+    for rp, rs in zip(rows_p, rows_s):
+        for k, v in rp.items():
+            if k in ("wall_s", "run_id", "status", "reason"):
+                if k in ("status", "reason") and v != rs[k]:
+                    worst = float("inf")
+                continue
+            x, y = float(v), float(rs[k])
+            if x != y:
+                worst = max(worst, abs(x - y) / max(abs(x), abs(y)))
     n = len(spec.runs())
     print(f"{n} runs ({a.model}, 10 vehicles): {a.workers} workers {t_par:.1f} s, one process {t_ser:.1f} s, "
-          f"speed-up {t_ser / t_par:.2f}x; tables identical: {same}")
-    return 0 if same else 1
+          f"speed-up {t_ser / t_par:.2f}x; largest relative difference between the tables {worst:.2e}")
+    return 0 if worst < 1e-9 else 1
 
 
 if __name__ == "__main__":

@@ -40,6 +40,9 @@ SUMMARY_KEYS = ("girder_midspan_deflection_max_m", "girder_midspan_deflection_st
                 "cabin_wk_rms_ms2", "cabin_wd_rms_ms2")
 
 
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
 def parse_range(text: str) -> list[float]:
     """``"20:500:10"`` (start:stop:step, stop included) or ``"100,200,300"``."""
     try:
@@ -209,10 +212,21 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, workers: int = 1, resume: bo
         else:
             import multiprocessing as mp
 
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-                futs = [ex.submit(run_one, spec, r) for r in todo]
-                for fut in as_completed(futs):
-                    record(fut.result())
+            # one BLAS thread per worker: the workers are the parallelism (measured: with the
+            # default of one BLAS thread per core, 2 workers on 2 cores were no faster than 1)
+            saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+            os.environ.update({k: "1" for k in _THREAD_VARS})
+            try:
+                with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+                    futs = [ex.submit(run_one, spec, r) for r in todo]
+                    for fut in as_completed(futs):
+                        record(fut.result())
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
     finally:
         if show:
             print("", file=sys.stderr)

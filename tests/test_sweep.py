@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from maglev_ctrl import sweep
@@ -23,6 +24,23 @@ def strip(rows):
     return [{k: v for k, v in r.items() if k != "wall_s"} for r in rows]
 
 
+def assert_same_tables(a, b, rtol=1e-9):
+    """Same runs, statuses and reasons; numbers equal to rounding (workers run with one BLAS
+    thread, a single process with the default, so sums may differ in the last digits)."""
+    assert [r["run_id"] for r in a] == [r["run_id"] for r in b]
+    for ra, rb in zip(a, b):
+        assert ra.keys() == rb.keys()
+        for k in ra:
+            if k == "wall_s":
+                continue
+            try:
+                x, y = float(ra[k]), float(rb[k])
+            except ValueError:
+                assert ra[k] == rb[k], k
+                continue
+            assert x == pytest.approx(y, rel=rtol, abs=0) or (np.isnan(x) and np.isnan(y)), k
+
+
 def test_parse_range():
     assert sweep.parse_range("20:500:10")[::24] == [20.0, 260.0, 500.0]
     assert len(sweep.parse_range("20:500:10")) == 49
@@ -36,7 +54,7 @@ def test_parallel_equals_serial_and_resume(tmp_path):
     serial = sweep.run_sweep(s, tmp_path / "a", workers=1, progress=False)
     parallel = sweep.run_sweep(s, tmp_path / "b", workers=2, progress=False)
     assert len(serial) == 3 and all(r["status"] == "ok" for r in serial)
-    assert strip(serial) == strip(parallel)
+    assert_same_tables(serial, parallel)
     # peak deflection grows with speed here and matches a single run
     d = [float(r["girder_midspan_deflection_max_m"]) for r in serial]
     assert d[0] > 0.004 and all(float(r["max_abs:span1.mid.deflection"]) >= dd * (1 - 1e-12)
@@ -133,7 +151,7 @@ def test_dask_cluster_gives_the_local_table(tmp_path):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
             distributed.Client(cl) as client:
         remote = sweep.run_sweep(s, tmp_path / "dask", client=client, progress=False)
-    assert strip(remote) == strip(local)
+    assert_same_tables(remote, local)
 
 
 def test_resume_refuses_another_configuration(tmp_path):
