@@ -11,11 +11,13 @@ coupled model and integrates it in three phases:
    free vibration of each mode).
 
 All three phases use the same classical RK4 scheme with the same step, so the split
-changes nothing but the cost.  Entry onto and exit from a span need no special event
-handling: the mode shapes of a simply supported girder vanish at the supports together
-with the coupling terms, so the right-hand side is continuous in time there; its
-derivatives are not, which limits the step-size convergence order locally (see the
-convergence test) but does not make accuracy depend on where a step falls.
+changes nothing but the cost.  Entry onto and exit from a span: the deflected girder's
+slope jumps from phi'(0) q to 0 at a support, so a sensor's rail-velocity input is
+discontinuous when it crosses one.  Every crossing of a magnet or sensor is therefore
+made a step boundary (the step that contains it is split in two, see ``_substeps``) and
+each step decides "on a span" at its middle, so RK4 keeps its fourth order through entry
+and exit and the result does not depend on where a crossing falls within a step (see
+the convergence tests).
 
 The result records the channels asked for in ``scenario.output``, summary values, and the
 scenario, parameters and version that made it.
@@ -31,7 +33,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from . import __version__
-from .coupling import CoupledModel, GroundSolver, ModalStructure, modal_parameters
+from .coupling import CoupledModel, GroundSolver, ModalStructure, VehicleInterface, modal_parameters
 from .guideway import GirderProperties, Layout
 from .irregularity import IrregularityProfile, load_profile
 from .params import ParameterError, Params, default_params
@@ -158,13 +160,8 @@ class Simulation:
                 f"{sc.source}: key 'scenario.dt_s': value {sc.dt_s!r} exceeds the stability limit of the RK4 "
                 f"scheme for this model ({self.dt_limit:.4g} s, set by the fastest vehicle or girder mode); "
                 f"expected dt_s <= {self.dt_limit:.4g}")
-        if sc.integrator == "cvodes" and compiled:
-            pass
         # ---- geometry and time grid
-        self.iface = None
         self.record = _record_names(m, sc.vehicle_channels)
-        from .coupling import VehicleInterface
-
         self.iface = VehicleInterface.of(m)
         a1, s1 = p["vehicle.bogie.x"][0], p["vehicle.sensor.x"][0]
         self.x_first_sensor = a1 + s1
