@@ -458,6 +458,11 @@ def _siso_margins(L: control.StateSpace, name: str) -> LoopMargins:
         pm, wc, dm = math.inf, float("nan"), math.inf
     Sv = np.abs(1.0 / (1.0 + vals))
     ip = int(np.argmax(Sv))
+    S_inf = abs(1.0 / (1.0 + D[0, 0]))  # |S| as omega -> infinity (1 for a strictly proper loop)
+    if Sv[ip] < S_inf:  # |S| < 1 everywhere on the grid: the supremum is the high-frequency limit
+        Sv = np.append(Sv, S_inf)
+        om = np.append(om, math.inf)
+        ip = len(Sv) - 1
     db = lambda g: 20 * math.log10(g) if g > 0 else -math.inf  # noqa: E731
     return LoopMargins(
         name=name, gain_margin_low=gl, gain_margin_high=gh, gain_margin_low_db=db(gl),

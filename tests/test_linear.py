@@ -155,3 +155,18 @@ def test_stability_report_json_keys(m2):
     for k in ("name", "gain_margin_low_db", "gain_margin_high_db", "phase_margin_deg", "delay_margin_s",
               "crossover_hz", "sensitivity_peak"):
         assert k in d["loops"][0]
+
+
+def test_sensitivity_peak_is_at_least_its_high_frequency_limit():
+    """For L(s) = 0.5 / (s + 1) |S| = |(s + 1) / (s + 1.5)| < 1 at every finite frequency;
+    its supremum is the limit 1 as omega -> infinity, which is what is reported."""
+    import control
+
+    from maglev_ctrl.linear import _siso_margins
+
+    m = _siso_margins(control.ss(control.tf([0.5], [1.0, 1.0])), "test")
+    assert m.sensitivity_peak == 1.0 and m.sensitivity_peak_hz == float("inf")
+    assert m.to_dict()["sensitivity_peak_hz"] is None
+    # and a loop with a real peak keeps it: L = 2 / (s^2 + 0.4 s + 1) peaks near its resonance
+    m2 = _siso_margins(control.ss(control.tf([2.0], [1.0, 0.4, 1.0])), "test2")
+    assert m2.sensitivity_peak > 1.0 and np.isfinite(m2.sensitivity_peak_hz)
