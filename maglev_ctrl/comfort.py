@@ -1,6 +1,8 @@
 """Ride comfort from cabin accelerations: ISO 2631-1 frequency weightings (W_k vertical,
 W_d lateral) as the analogue filters of their published definition (ISO 2631-1 Annex A,
-ISO 8041), weighted RMS from time histories or from PSDs.
+ISO 8041), weighted RMS from time histories or from PSDs; and Sperling's ride index W_z
+from his published weighting B(f) (checked for its scaling law and its two evaluation
+paths; no tabulated curve was at hand to check it against).
 
 Each weighting is the product of a band limitation (2nd-order Butterworth high pass at
 f1 = 0.4 Hz and low pass at f2 = 100 Hz), an acceleration-velocity transition
@@ -17,7 +19,8 @@ import numpy as np
 
 from .params import ParameterError
 
-__all__ = ["Weighting", "WEIGHTINGS", "weighting_gain", "weighted_rms", "weighted_rms_from_psd"]
+__all__ = ["Weighting", "WEIGHTINGS", "weighting_gain", "weighted_rms", "weighted_rms_from_psd", "sperling_weighting",
+           "sperling_index", "sperling_index_from_psd"]
 
 
 @dataclass(frozen=True)
@@ -97,3 +100,43 @@ def weighted_rms_from_psd(freq_hz: np.ndarray, psd: np.ndarray, name: str = "Wk"
     """Weighted RMS from a one-sided acceleration PSD ((m/s^2)^2/Hz) on a frequency grid."""
     g = weighting_gain(name, freq_hz)
     return float(np.sqrt(np.trapezoid(g ** 2 * np.asarray(psd, float), freq_hz)))
+
+
+# --------------------------------------------------------------------------- Sperling
+def sperling_weighting(freq_hz, direction: str = "vertical") -> np.ndarray:
+    """Sperling's frequency weighting B(f) (acceleration in cm/s^2):
+    ``B_v(f) = 0.588 sqrt((1.911 f^2 + (0.25 f^2)^2) / ((1 - 0.277 f^2)^2 + (1.563 f - 0.0368 f^3)^2))``
+    for vertical and ``B_h = 1.25 B_v`` for lateral vibration."""
+    if direction not in ("vertical", "lateral"):
+        raise ParameterError(f"sperling_weighting: direction {direction!r}; expected 'vertical' or 'lateral'")
+    f = np.asarray(freq_hz, float)
+    num = 1.911 * f ** 2 + (0.25 * f ** 2) ** 2
+    den = (1 - 0.277 * f ** 2) ** 2 + (1.563 * f - 0.0368 * f ** 3) ** 2
+    b = 0.588 * np.sqrt(num / den)
+    return b * (1.25 if direction == "lateral" else 1.0)
+
+
+def sperling_index_from_psd(freq_hz, psd, direction: str = "vertical", band_hz=(0.5, 30.0)) -> float:
+    """Sperling ride index ``W_z = (int B(f)^2 G(f) df)^(1/6.67)`` over ``band_hz``, with G the
+    one-sided acceleration PSD in (cm/s^2)^2/Hz (input in (m/s^2)^2/Hz, converted here).
+    For one sine of amplitude a [cm/s^2] this is ``(B^2 a^2 / 2)^(1/6.67)``: W_z grows as
+    a^0.3, Sperling's law."""
+    f = np.asarray(freq_hz, float)
+    G = np.asarray(psd, float) * 1e4  # (m/s^2)^2 -> (cm/s^2)^2
+    sel = (f >= band_hz[0]) & (f <= band_hz[1])
+    if sel.sum() < 2:
+        raise ParameterError(f"sperling_index_from_psd: fewer than 2 frequencies in the band {band_hz} Hz")
+    val = np.trapezoid(sperling_weighting(f[sel], direction) ** 2 * G[sel], f[sel])
+    return float(val ** (1 / 6.67))
+
+
+def sperling_index(acc: np.ndarray, dt: float, direction: str = "vertical", t_min_s: float = 0.0) -> float:
+    """Sperling ride index of an acceleration history (m/s^2) from its Welch PSD."""
+    from scipy.signal import welch
+
+    if not dt > 0:
+        raise ParameterError(f"sperling_index: dt = {dt!r}; expected a positive sample time in s")
+    a = np.asarray(acc, float)[int(round(t_min_s / dt)):]
+    nper = min(len(a), int(2 ** np.ceil(np.log2(20.0 / dt))))  # 20 s segments: 0.05 Hz resolution
+    f, P = welch(a, fs=1 / dt, nperseg=nper, window="hann", detrend="constant")
+    return sperling_index_from_psd(f, P, direction)

@@ -126,3 +126,22 @@ def test_weighted_rms_of_a_sine():
     assert comfort.weighted_rms_from_psd(f, psd, "Wk") == pytest.approx(expect, rel=5e-3)
     with pytest.raises(ParameterError, match="weighting 'Wz'"):
         comfort.weighting_gain("Wz", [1.0])
+
+
+def test_sperling_index():
+    """Sperling's index of a 2 Hz sine of amplitude 10 cm/s^2 is (B^2 a^2 / 2)^0.15 from the
+    PSD and from the time history; it scales as a^(2/6.67); lateral weighs 1.25 x vertical."""
+    f0, amp = 2.0, 0.1  # m/s^2
+    B = comfort.sperling_weighting(f0)
+    expect = (B ** 2 * (100 * amp) ** 2 / 2) ** (1 / 6.67)
+    dt = 0.005
+    t = np.arange(0, 200, dt)
+    a = amp * np.sin(2 * np.pi * f0 * t)
+    assert comfort.sperling_index(a, dt) == pytest.approx(expect, rel=0.01)
+    assert comfort.sperling_index(4 * a, dt) == pytest.approx(4 ** (2 / 6.67) * comfort.sperling_index(a, dt), rel=1e-9)
+    assert comfort.sperling_weighting(f0, "lateral") == pytest.approx(1.25 * B)
+    # the weighting peaks between 4 and 8 Hz and falls towards 0 and 30 Hz
+    f = np.linspace(0.5, 30, 600)
+    assert 4 < f[np.argmax(comfort.sperling_weighting(f))] < 8
+    with pytest.raises(ParameterError, match="direction"):
+        comfort.sperling_weighting(f0, "roll")
