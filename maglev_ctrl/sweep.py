@@ -37,7 +37,7 @@ SUMMARY_KEYS = ("girder_midspan_deflection_max_m", "girder_midspan_deflection_st
                 "impact_factor_deflection", "impact_factor_moment", "girder_midspan_acceleration_max_ms2",
                 "girder_midspan_lateral_max_m", "cabin_acceleration_max_ms2", "cabin_lateral_acceleration_max_ms2",
                 "gap_deviation_max_m", "current_deviation_max_A", "gap_min_m", "gap_max_m",
-                "cabin_wk_rms_ms2", "cabin_wd_rms_ms2")
+                "cabin_wk_rms_ms2", "cabin_wd_rms_ms2", "cabin_sperling_wz_vertical")
 
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -112,7 +112,7 @@ def run_one(spec: SweepSpec, overrides: Mapping[str, Any]) -> dict[str, Any]:
     """One run of the sweep (in whatever process calls it): a table row."""
     from .params import load_params
     from .scenario import load_scenario
-    from .comfort import weighted_rms
+    from .comfort import sperling_index, weighted_rms
     from .simulate import Simulation
 
     t0 = time.perf_counter()
@@ -135,6 +135,8 @@ def run_one(spec: SweepSpec, overrides: Mapping[str, Any]) -> dict[str, Any]:
     for key, ch, wname in (("cabin_wk_rms_ms2", "vehicle1.cabin.acc_z", "Wk"),
                            ("cabin_wd_rms_ms2", "vehicle1.cabin.acc_y", "Wd")):
         s[key] = weighted_rms(res.channels[ch], dt, wname) if ch in res.channels and len(res.time) > 1 else float("nan")
+    acc = res.channels.get("vehicle1.cabin.acc_z")
+    s["cabin_sperling_wz_vertical"] = sperling_index(acc, dt) if acc is not None and len(acc) > 16 else float("nan")
     for k in SUMMARY_KEYS:
         row[k] = s.get(k, float("nan"))
     for ch in spec.channels:
