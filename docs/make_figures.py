@@ -134,7 +134,17 @@ def fig24(workers, resume):
 
 PLOT_ONLY = False
 
-FIGS = {"fig12": fig12, "fig15": fig15, "fig17": fig17, "fig20": fig20, "fig24": fig24}
+def comfort(workers, resume):
+    """Ride comfort against speed (ISO 2631-1 W_k, W_d weighted RMS at the cabin centre over
+    the run), from the Fig. 12 sweep of the 3D model."""
+    rows = sweep.read_table(OUT / "fig12_3d" / "sweep.csv")
+    fig = plot_sweep(rows, ["cabin_wk_rms_ms2", "cabin_wd_rms_ms2"], (), group_by="scenario.irregularity.grade",
+                     title="Ride comfort: ISO 2631-1 weighted RMS of the cabin acceleration over the run (3D)")
+    fig.savefig(OUT / "comfort_vs_speed.png", dpi=110)
+    plt.close(fig)
+
+
+FIGS = {"fig12": fig12, "fig15": fig15, "fig17": fig17, "fig20": fig20, "fig24": fig24, "comfort": comfort}
 
 
 def main() -> int:
