@@ -51,7 +51,7 @@ import numpy as np
 from .guideway import FAMILIES, Layout
 from .vehicle import VehicleModel
 
-__all__ = ["VehicleInterface", "CoupledModel", "compiler_available", "cache_dir"]
+__all__ = ["VehicleInterface", "CoupledModel", "compiler_available", "cache_dir", "rail_phasors"]
 
 
 # --------------------------------------------------------------------------- vehicle interface
@@ -114,6 +114,42 @@ class VehicleInterface:
         """(rearmost, foremost) point relative to the vehicle centre."""
         xs = np.concatenate([self.magnet_x, self.sensor_x])
         return float(xs.min()), float(xs.max())
+
+
+def rail_phasors(model: VehicleModel, omega: np.ndarray, speed: float | None = None) -> dict[str, np.ndarray]:
+    """Complex input vectors of a unit harmonic rail profile, per plate channel:
+    ``{channel: array (n_omega, n_inputs)}`` for the channels of
+    :data:`maglev_ctrl.irregularity.CHANNELS`.
+
+    Every magnet gets the displacement of its plate (vertical and, in 3D, lateral), every
+    sensor the vertical displacement, its rate ``j omega`` and acceleration ``(j omega)^2``.
+    With ``speed`` the profile travels: a point at x ahead of the vehicle centre meets it
+    earlier, phase ``exp(j omega x / V)``; without, every point moves in phase.  The +y
+    plate is the right one (x forward, z down); the 2D model runs on the right plate.
+    This is the map the time simulation uses for its irregularity inputs."""
+    from .irregularity import CHANNELS
+
+    f = VehicleInterface.of(model)
+    om = np.atleast_1d(np.asarray(omega, float))
+    out = {ch: np.zeros((len(om), model.n_inputs), complex) for ch in CHANNELS}
+
+    def phase(x):
+        return np.exp(1j * om * x / speed) if speed else np.ones(len(om), complex)
+
+    for k, (xo, yo) in enumerate(zip(f.magnet_x, f.magnet_y)):
+        side = "right" if (yo > 0 or model.kind == "2d") else "left"
+        ph = phase(xo)
+        out[f"vertical_{side}"][:, f.in_mag_z[k]] += ph
+        if f.lateral:
+            out[f"lateral_{side}"][:, f.in_mag_y[k]] += ph
+    for k, (xo, yo) in enumerate(zip(f.sensor_x, f.sensor_y)):
+        side = "right" if (yo > 0 or model.kind == "2d") else "left"
+        ph = phase(xo)
+        ch = out[f"vertical_{side}"]
+        ch[:, f.in_sen_z[k]] += ph
+        ch[:, f.in_sen_zd[k]] += 1j * om * ph
+        ch[:, f.in_sen_zdd[k]] += (1j * om) ** 2 * ph
+    return out
 
 
 # --------------------------------------------------------------------------- modal structure

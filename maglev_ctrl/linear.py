@@ -313,68 +313,30 @@ def rail_frequency_response(model: VehicleModel, outputs: Sequence[str], freq_hz
 
     ``pattern = "heave"`` moves the rail under every magnet and sensor by the same
     ``z_r(t)``; with ``speed`` (m/s) each point sees the rail profile with the delay of
-    its position along the vehicle, ``exp(-j w dx / V)`` (a travelling wave: the input
-    is then a unit-amplitude irregularity of wavelength V/f).  Sensors get ``z_r``,
-    ``j w z_r`` and ``(j w)^2 z_r``.  ``side`` selects ``"both"``, ``"left"`` (y > 0) or
-    ``"right"`` rails (3D only).
+    its position along the vehicle (a point ahead of the centre meets it earlier; a
+    travelling wave: the input is then a unit-amplitude irregularity of wavelength V/f).
+    Sensors get ``z_r``, ``j w z_r`` and ``(j w)^2 z_r``.  ``side`` selects ``"both"``
+    plates, the ``"right"`` (+y) or the ``"left"`` one (3D only), as in the time
+    simulation (:func:`maglev_ctrl.coupling.rail_phasors`).
     """
     if pattern != "heave":
         raise ValueError(f"pattern {pattern!r}; expected 'heave'")
     if speed is not None and not speed > 0:
         raise ValueError(f"speed {speed!r}; expected a positive speed in m/s or None")
+    if side not in ("both", "left", "right"):
+        raise ValueError(f"side {side!r}; expected 'both', 'left' or 'right'")
+    if side == "left" and model.kind == "2d":
+        raise ValueError("side 'left': the 2D model runs on the right (+y) plate only; expected 'both' or 'right'")
+    from .coupling import rail_phasors
+
     A, B, C, D = model.linearize(1.0)
     iy = model.index(outputs, "outputs")
-    p = model.params
-    ax, ex, ey = p["vehicle.bogie.x"], p["vehicle.magnet.x"], p["vehicle.magnet.y"]
-    sx, sy = p["vehicle.sensor.x"], p["vehicle.sensor.y"]
-    nb = p["vehicle.n_bogies"]
-    # columns of the rail inputs, their x (forward positive) and side
-    cols_z, cols_zd, cols_zdd, xz, xs = [], [], [], [], []
-    for j in range(nb):
-        for k in range(len(ex)):
-            nm = f"bogie{j + 1}.magnet{k + 1}.rail_z"
-            if model.kind == "2d":
-                if k >= len(model.groups["magnet_pairs"]):
-                    continue
-                kk = model.groups["magnet_pairs"][k][0]
-                xk, yk = ax[j] + ex[kk], 0.0
-            else:
-                xk, yk = ax[j] + ex[k], ey[k]
-            if side == "left" and yk < 0 or side == "right" and yk > 0:
-                continue
-            cols_z.append(model.input_names.index(nm))
-            xz.append(xk)
-        for s in range(len(sx)):
-            base = f"bogie{j + 1}.sensor{s + 1}"
-            if model.kind == "2d":
-                if s >= len(model.groups["sensor_pairs"]):
-                    continue
-                ss = model.groups["sensor_pairs"][s][0]
-                xk, yk = ax[j] + sx[ss], 0.0
-            else:
-                xk, yk = ax[j] + sx[s], sy[s]
-            if side == "left" and yk < 0 or side == "right" and yk > 0:
-                continue
-            cols_zd.append(model.input_names.index(f"{base}.rail_z_dot"))
-            cols_zdd.append(model.input_names.index(f"{base}.rail_z_ddot"))
-            cols_z.append(model.input_names.index(f"{base}.rail_z"))
-            xs.append(xk)
-            xz.append(xk)
     H = _ModalResponse(A, B, C[iy], D[iy])
     f = np.asarray(freq_hz, float)
-    resp = np.zeros((len(f), len(iy)), complex)
-    xz, xs = np.array(xz), np.array(xs)
-    for n, fi in enumerate(f):
-        om = 2 * math.pi * fi
-        s = 1j * om
-        dz = np.exp(1j * om * xz / speed) if speed else np.ones(len(xz))
-        ds = np.exp(1j * om * xs / speed) if speed else np.ones(len(xs))
-        # a point at +x (ahead of the centre) meets the profile earlier: phase advance
-        u = np.zeros(model.n_inputs, complex)
-        u[cols_z] += dz
-        u[cols_zd] += s * ds
-        u[cols_zdd] += s * s * ds
-        resp[n] = H(s) @ u
+    om = 2 * math.pi * f
+    U = rail_phasors(model, om, speed)
+    u = sum(U[f"vertical_{s}"] for s in (("left", "right") if side == "both" else (side,)))
+    resp = np.array([H(1j * o) @ ui for o, ui in zip(om, u)])
     desc = "unit rail heave" + (f" travelling at {speed:g} m/s" if speed else " (all points in phase)")
     return FrequencyResponse(f, tuple(outputs), resp, desc, tuple(_unit_of(o) for o in outputs))
 

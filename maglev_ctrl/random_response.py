@@ -24,7 +24,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .coupling import VehicleInterface
+from .coupling import rail_phasors
 from .irregularity import CHANNELS, IrregularityProfile
 from .linear import _ModalResponse
 from .params import ParameterError, Params
@@ -35,27 +35,10 @@ __all__ = ["RandomResponse", "random_response", "input_phasors", "realization_re
 
 
 def input_phasors(model: VehicleModel, speed: float, wavenumbers: np.ndarray) -> dict[str, np.ndarray]:
-    """Per plate channel, the complex input vector of a unit harmonic of each wavenumber:
-    ``{channel: array (n_wavenumbers, n_inputs)}`` (the same plate assignment as the time
-    simulation: +y is the right plate; the 2D model runs on the right plate)."""
-    f = VehicleInterface.of(model)
-    W = np.asarray(wavenumbers, float)
-    om = speed * W
-    out = {ch: np.zeros((len(W), model.n_inputs), complex) for ch in CHANNELS}
-    for k, (xo, yo) in enumerate(zip(f.magnet_x, f.magnet_y)):
-        side = "right" if (yo > 0 or model.kind == "2d") else "left"
-        ph = np.exp(1j * W * xo)
-        out[f"vertical_{side}"][:, f.in_mag_z[k]] += ph
-        if f.lateral:
-            out[f"lateral_{side}"][:, f.in_mag_y[k]] += ph
-    for k, (xo, yo) in enumerate(zip(f.sensor_x, f.sensor_y)):
-        side = "right" if (yo > 0 or model.kind == "2d") else "left"
-        ph = np.exp(1j * W * xo)
-        ch = out[f"vertical_{side}"]
-        ch[:, f.in_sen_z[k]] += ph
-        ch[:, f.in_sen_zd[k]] += 1j * om * ph
-        ch[:, f.in_sen_zdd[k]] += (1j * om) ** 2 * ph
-    return out
+    """Per plate channel, the complex input vector of a unit harmonic of each wavenumber
+    ``{channel: array (n_wavenumbers, n_inputs)}``: :func:`~maglev_ctrl.coupling.rail_phasors`
+    at ``omega = V Omega`` (the time simulation's own map)."""
+    return rail_phasors(model, speed * np.asarray(wavenumbers, float), speed)
 
 
 @dataclass(frozen=True)

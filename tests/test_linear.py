@@ -170,3 +170,27 @@ def test_sensitivity_peak_is_at_least_its_high_frequency_limit():
     # and a loop with a real peak keeps it: L = 2 / (s^2 + 0.4 s + 1) peaks near its resonance
     m2 = _siso_margins(control.ss(control.tf([2.0], [1.0, 0.4, 1.0])), "test2")
     assert m2.sensitivity_peak > 1.0 and np.isfinite(m2.sensitivity_peak_hz)
+
+
+def test_rail_response_sides_follow_the_simulation_convention(m3):
+    """'right' is the +y plate as in the time simulation: the two sides add up to 'both',
+    the right plate's inputs are exactly those of the points at y > 0, and the response is
+    mirror-symmetric (sensor 1 at +y to the right plate = sensor 2 at -y to the left)."""
+    f = [0.5, 5.0, 20.0]
+    outs = ["bogie1.sensor1.gap"]  # sensor 1 sits at y = +0.925 m
+    both = linear.rail_frequency_response(m3, outs, f, speed=80.0).response
+    right = linear.rail_frequency_response(m3, outs, f, speed=80.0, side="right").response
+    left = linear.rail_frequency_response(m3, outs, f, speed=80.0, side="left").response
+    np.testing.assert_allclose(right + left, both, rtol=1e-10, atol=1e-14)
+    from maglev_ctrl.coupling import rail_phasors
+
+    U = rail_phasors(m3, [3.0], 80.0)
+    p = m3.params
+    for k, y in enumerate(p["vehicle.sensor.y"]):
+        col = m3.input_names.index(f"bogie1.sensor{k + 1}.rail_z")
+        assert (U["vertical_right"][0, col] != 0) == (y > 0) and (U["vertical_left"][0, col] != 0) == (y < 0)
+    r2 = linear.rail_frequency_response(m3, ["bogie1.sensor1.gap", "bogie1.sensor2.gap"], f, speed=80.0,
+                                        side="right").response
+    l2 = linear.rail_frequency_response(m3, ["bogie1.sensor1.gap", "bogie1.sensor2.gap"], f, speed=80.0,
+                                        side="left").response
+    np.testing.assert_allclose(r2[:, 0], l2[:, 1], rtol=1e-8)
