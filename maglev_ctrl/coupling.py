@@ -110,6 +110,16 @@ class VehicleInterface:
         )
 
     @property
+    def magnet_plate(self) -> tuple[str, ...]:
+        """Reaction plate under each magnet: "right" for y > 0 (x forward, z down, so +y is
+        to the right), "left" otherwise; the 2D model (y = 0) runs on the right plate."""
+        return tuple("right" if (y > 0 or not self.lateral) else "left" for y in self.magnet_y)
+
+    @property
+    def sensor_plate(self) -> tuple[str, ...]:
+        return tuple("right" if (y > 0 or not self.lateral) else "left" for y in self.sensor_y)
+
+    @property
     def extent(self) -> tuple[float, float]:
         """(rearmost, foremost) point relative to the vehicle centre."""
         xs = np.concatenate([self.magnet_x, self.sensor_x])
@@ -136,14 +146,12 @@ def rail_phasors(model: VehicleModel, omega: np.ndarray, speed: float | None = N
     def phase(x):
         return np.exp(1j * om * x / speed) if speed else np.ones(len(om), complex)
 
-    for k, (xo, yo) in enumerate(zip(f.magnet_x, f.magnet_y)):
-        side = "right" if (yo > 0 or model.kind == "2d") else "left"
+    for k, (xo, side) in enumerate(zip(f.magnet_x, f.magnet_plate)):
         ph = phase(xo)
         out[f"vertical_{side}"][:, f.in_mag_z[k]] += ph
         if f.lateral:
             out[f"lateral_{side}"][:, f.in_mag_y[k]] += ph
-    for k, (xo, yo) in enumerate(zip(f.sensor_x, f.sensor_y)):
-        side = "right" if (yo > 0 or model.kind == "2d") else "left"
+    for k, (xo, side) in enumerate(zip(f.sensor_x, f.sensor_plate)):
         ph = phase(xo)
         ch = out[f"vertical_{side}"]
         ch[:, f.in_sen_z[k]] += ph

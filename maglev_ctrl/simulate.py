@@ -261,13 +261,11 @@ class Simulation:
         Xc = self.X0[vehicles][:, None] + V * t[None, :]  # (Nv, T)
         # requests per distinct point offset: (input column, channel, order, scale)
         req: dict[float, list] = {}
-        for k, (xo, yo) in enumerate(zip(f.magnet_x, f.magnet_y)):
-            side = "right" if (yo > 0 or m.kind == "2d") else "left"
+        for k, (xo, side) in enumerate(zip(f.magnet_x, f.magnet_plate)):
             req.setdefault(round(float(xo), 9), []).append((f.in_mag_z[k], f"vertical_{side}", 0, 1.0))
             if f.lateral:
                 req[round(float(xo), 9)].append((f.in_mag_y[k], f"lateral_{side}", 0, 1.0))
-        for k, (xo, yo) in enumerate(zip(f.sensor_x, f.sensor_y)):
-            side = "right" if (yo > 0 or m.kind == "2d") else "left"
+        for k, (xo, side) in enumerate(zip(f.sensor_x, f.sensor_plate)):
             r = req.setdefault(round(float(xo), 9), [])
             for o, col, sc_ in ((0, f.in_sen_z, 1.0), (1, f.in_sen_zd, V), (2, f.in_sen_zdd, V * V)):
                 r.append((col[k], f"vertical_{side}", o, sc_))
