@@ -170,7 +170,17 @@ def run_sweep(spec: SweepSpec, out_dir: str | Path, workers: int = 1, resume: bo
     out.mkdir(parents=True, exist_ok=True)
     table_path = out / "sweep.csv"
     cols = _columns(spec)
-    meta = {"version": __version__, "spec": spec.to_dict(), "columns": cols}
+    from .params import load_params
+    from .scenario import load_scenario
+
+    sc_sets = [x for x in spec.base_overrides if x.startswith("scenario.")]
+    par_sets = [x for x in spec.base_overrides if not x.startswith("scenario.")]
+    meta = {"version": __version__, "spec": spec.to_dict(), "columns": cols,
+            # the common configuration in full: every parameter and scenario value before the axes apply
+            "params": load_params(spec.param_files, par_sets).to_dict(),
+            "scenario": load_scenario(spec.scenario_file, sc_sets).to_dict()}
+    if spec.scenario_file is None:  # the built-in base case, not the path it is installed at
+        meta["scenario"]["source"] = "built-in base_case.toml" + (" with --set" if sc_sets else "")
     runs = spec.runs()
     done: dict[str, dict] = {}
     if resume and table_path.exists():

@@ -193,3 +193,13 @@ def test_killed_sweep_resumes_to_the_uninterrupted_table(tmp_path):
             return sorted((tuple((k, v) for k, v in r.items() if k != "wall_s") for r in csv.DictReader(fh)))
 
     assert rows(out) == rows(tmp_path / "through")
+
+
+def test_sweep_records_version_parameters_and_scenario(tmp_path):
+    sweep.run_sweep(spec(speeds=(200.0,)), tmp_path, workers=1, progress=False)
+    meta = json.loads((tmp_path / "sweep.json").read_text())
+    from maglev_ctrl import __version__
+
+    assert meta["version"] == __version__
+    assert meta["params"]["controller.k4"] == 26400.0
+    assert meta["scenario"]["model"] == "2d" and meta["scenario"]["run_in_m"] == 10.0
