@@ -112,9 +112,9 @@ class _Rightmost(ca.Callback):
     """The ``n`` largest real parts of the eigenvalues of ``A(s) = A0 + sum s_i dA_i``,
     sorted, with the exact first-order eigenvalue derivatives as Jacobian."""
 
-    def __init__(self, name: str, A0: np.ndarray, dA: Sequence[np.ndarray], n: int, jac: bool = True):
+    def __init__(self, name: str, A0: np.ndarray, dA: Sequence[np.ndarray], n: int):
         ca.Callback.__init__(self)
-        self.A0, self.dA, self.n, self.want_jac = A0, list(dA), n, jac
+        self.A0, self.dA, self.n = A0, list(dA), n
         self._jac_cb = None
         self.construct(name, {"enable_fd": False})
 
@@ -142,7 +142,7 @@ class _Rightmost(ca.Callback):
         return [ca.DM(lam.real[order])]
 
     def has_jacobian(self, *args):
-        return self.want_jac
+        return True
 
     def get_jacobian(self, name, inames, onames, opts):
         cb = _RightmostJac(name, self)
@@ -267,7 +267,6 @@ def redesign(spec: RedesignSpec | None = None, params: Params | None = None, ver
 
     A, B, C, D = (_affine(s, spec.gains, k0, b, dM, i) for i, b in enumerate((A0, B0, C0, D0)))
     ms = _mean_squares(A, B, C, D, model, _groups(model), speeds, prof, spec.n_bins)
-    ms0 = _numeric_ms(model, p0, speeds, spec.grade)
     f_ms = ca.Function("ms", [s], [ms["acc"], ms["gap"], ms["current"]])
     ones = np.ones(len(spec.gains))
     binned0 = [float(v) for v in f_ms(ones)]
@@ -311,7 +310,9 @@ def redesign(spec: RedesignSpec | None = None, params: Params | None = None, ver
         ubg.append(np.inf)
         names.append(f"single-loop sensitivity peak <= {spec.ms_max:g} (at {f:.3g} Hz)")
     if spec.current_rms_max_A is not None:
-        cons.append(ms["current"] * ms0["current"] / binned0[2])
+        # the binned mean square, rescaled to the full-grid value at the start
+        ms0_current = _numeric_ms(model, p0, speeds, spec.grade)["current"]
+        cons.append(ms["current"] * ms0_current / binned0[2])
         lbg.append(-np.inf)
         ubg.append(spec.current_rms_max_A ** 2)
         names.append(f"RMS current <= {spec.current_rms_max_A:g} A")

@@ -130,3 +130,4 @@ def test_classical_pole_placement():
     assert np.linalg.eigvals(build_vehicle(p, "2d").A).real.max() < 0
     with pytest.raises(ParameterError, match="damping"):
         target_pole(10.0, 1.5)
+
