@@ -40,6 +40,11 @@ SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
     "cvodes_rtol": ("float", "positive", "relative tolerance of the CVODES reference path"),
     "extra_time_s": ("float", "nonnegative", "time simulated after the first vehicle's first sensor reaches the "
                      "end of the layout (the train's own length is added automatically)"),
+    # ---- magnet model of the time simulation
+    "magnet_model": ("str:linear|nonlinear", "", "magnet law of the simulated UTM vehicle: 'linear' (Eqs. 23-24, "
+                     "the paper's) or 'nonlinear' (Eqs. 18-19 with the vehicle.limits: chopper voltage, current, "
+                     "rail and skid contacts; README 'The nonlinear magnet')"),
+    # ---- end magnet model
     # ---- parked runs (speed_kmh = 0)
     "park_position_m": ("float", "any", "with speed_kmh = 0: the vehicle centre from the start of the first span, m "
                         "(12.5: centred on a 25 m span); further vehicles stand vehicle_spacing_m behind"),
@@ -98,6 +103,7 @@ class Scenario:
     integrator: str = "rk4"
     cvodes_rtol: float = 1e-8
     extra_time_s: float = 0.0
+    magnet_model: str = "linear"
     park_position_m: float = 12.5
     duration_s: float = 0.0
     initial_mode: str = ""

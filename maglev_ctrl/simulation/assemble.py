@@ -58,7 +58,11 @@ class Recorder:
         return loc, (n0 + loc) // self.every
 
     def store_vehicle(self, i: int, n0: int, Y: np.ndarray) -> None:
-        """Recorded outputs of vehicle i (rows) at steps n0, n0 + 1, ..."""
+        """Outputs of vehicle i at steps n0, n0 + 1, ...: the rows of ``plan.record`` (stored
+        and tracked), then those of ``plan.tracked`` when present (for the magnet
+        summaries only)."""
+        n_rec = len(self.plan.record)
+        Y = Y[:n_rec]
         for r, name in enumerate(self.plan.record):
             self.track(f"vehicle{i + 1}.{name}", Y[r], n0)
         loc, idx = self._keep(n0, n0 + Y.shape[1])

@@ -32,6 +32,14 @@ Evaluation order inside one right-hand side call:
 Everything that changes between runs of one model (speed, time step, positions of the
 vehicles and spans, modal frequencies, damping, shape coefficients) is a runtime
 parameter, so one compiled function serves a whole speed sweep.
+
+The vehicle enters only through a :class:`VehicleFunction`: the linear vehicle as its
+exact matrices (``A x + B u``, ``C x + D u``), the nonlinear one
+(``scenario.magnet_model = "nonlinear"``, :mod:`maglev_ctrl.vehicle.magnet`) through its
+``dynamics``/``outputs`` functions; the step, its chaining and its compilation are the
+same for both.  With a loop delay (``delay_capacity > 0``, :class:`DelayLine`) every
+loop is opened and its voltage input fed from a buffer of past controller voltages
+carried in the state.
 """
 
 from __future__ import annotations
@@ -48,7 +56,8 @@ from ..vehicle.model import VehicleModel
 from . import codegen
 from .codegen import compiler_available
 
-__all__ = ["CoupledModel", "GroundSolver", "rail_terms", "coupled_model", "ground_solver", "TORSION_COUPLINGS"]
+__all__ = ["CoupledModel", "GroundSolver", "CompiledGround", "VehicleFunction", "DelayLine", "delay_capacity",
+           "rail_terms", "coupled_model", "ground_solver", "TORSION_COUPLINGS", "INTERPOLATION_POINTS"]
 
 TORSION_COUPLINGS = ("consistent", "paper")  # guideway.torsion_coupling: twist fed back to the rail, or not
 
@@ -57,6 +66,127 @@ TORSION_COUPLINGS = ("consistent", "paper")  # guideway.torsion_coupling: twist 
 # sensors beside them share their mode-shape values; CSE evaluates each once (measured:
 # vehicle_loads 12121 -> 7191 instructions for the 3D vehicle).
 _SX_OPTS = {"cse": True}
+
+
+# --------------------------------------------------------------------------- vehicle function
+class VehicleFunction:
+    """The vehicle as the coupled kernel evaluates it (SX expressions).
+
+    The linear vehicle (``model.magnet == "linear"``) is its exact matrices: ``rates`` is
+    ``A x + B u`` and ``outputs`` ``C x + D u`` (rows selected first); the nonlinear one is
+    its ``model.dynamics`` / ``model.outputs`` functions.  ``open_loops`` sets every loop
+    gain to 0, so that each loop's applied voltage is its input ``<loop>.voltage`` (the
+    delay line feeds it); otherwise the loops are closed (gain 1)."""
+
+    def __init__(self, model: VehicleModel, open_loops: bool = False):
+        self.model, self.open_loops = model, bool(open_loops)
+        self.linear = model.magnet == "linear"
+        self.gain = ca.DM.zeros(model.n_loops) if open_loops else ca.DM.ones(model.n_loops)
+        if self.linear:
+            mats = model.linearize(0.0) if open_loops else (model.A, model.B, model.C, model.D)
+            self.A, self.B, self.C, self.D = (ca.DM(ca.sparsify(ca.DM(M))) for M in mats)
+
+    def rates(self, x, u):
+        """``x' = f(x, u)``."""
+        if self.linear:
+            return ca.mtimes(self.A, x) + ca.mtimes(self.B, u)
+        return self.model.dynamics(x, u, self.gain)
+
+    def outputs(self, x, u, rows):
+        """The output rows ``rows`` (a list of indices) at ``x``, ``u``."""
+        rows = [int(r) for r in rows]
+        if self.linear:
+            return ca.mtimes(self.C[rows, :], x) + ca.mtimes(self.D[rows, :], u)
+        return self.model.outputs(x, u, self.gain)[rows]
+
+
+# --------------------------------------------------------------------------- delay line
+INTERPOLATION_POINTS = 4  # cubic Lagrange interpolation of the stored samples: error O(h^4)
+
+
+def delay_capacity(tau: float, h: float) -> int:
+    """Samples the delay line stores per loop for a delay ``tau`` at step ``h``: the next
+    power of two >= ceil(tau / h) + 3 (at least 4), so that delays sweep without
+    recompiling within each power of two; 0 for no delay."""
+    if tau <= 0:
+        return 0
+    need = int(np.ceil(tau / h - 1e-9)) + INTERPOLATION_POINTS - 1
+    return max(4, 1 << (need - 1).bit_length())
+
+
+class DelayLine:
+    """The loop delay of the time simulation (``controller.loop_delay_s``): the applied
+    voltage of every loop is its controller voltage ``tau`` earlier.
+
+    Each vehicle state carries a buffer of ``capacity`` past controller voltages per loop,
+    sampled at the grid times ``n h`` (newest first; a step that starts on the grid pushes
+    its start value).  At every RK4 stage, at time ``s``, the delayed voltage is the cubic
+    Lagrange interpolant at ``s - tau`` through the four nodes nearest to it among the
+    stored samples, the step's start value and the stage's own value (so a delay shorter
+    than a step is also served); its error is O(h^4).  The weights of the nodes are runtime
+    data of every step (:meth:`weights`), so neither the delay nor the step length is
+    compiled in.  The history before t = 0 is the initial state's controller voltage.
+
+    Per step the weights are ``W = [w(s = t); w(s = t + h/2); w(s = t + h); push]``, each
+    ``w`` over the nodes ``[stage value, step-start value, buffer 1..capacity]``."""
+
+    def __init__(self, tau: float, h: float, capacity: int):
+        if capacity < delay_capacity(tau, h):
+            raise ValueError(f"delay line of {capacity} samples is too short for tau = {tau} s at h = {h} s")
+        self.tau, self.h, self.capacity = float(tau), float(h), int(capacity)
+
+    @property
+    def n_weights(self) -> int:
+        return 3 * (self.capacity + 2) + 1
+
+    @staticmethod
+    def _lagrange(times: np.ndarray, d: float) -> np.ndarray:
+        """Weights of the nodes ``times`` (distinct) in the interpolant at ``d``."""
+        w = np.ones(len(times))
+        for j in range(len(times)):
+            for m in range(len(times)):
+                if m != j:
+                    w[j] *= (d - times[m]) / (times[j] - times[m])
+        return w
+
+    def _stage(self, t0: float, s: float, grid: np.ndarray) -> np.ndarray:
+        """Node weights of one stage at time ``s`` of a step starting at ``t0``."""
+        times = np.concatenate([[s, t0], grid])
+        use = [0] + ([1] if s - t0 > 1e-9 * self.h else []) + list(range(2, len(times)))
+        use = [j for j in use if j < 2 or times[j] < t0 - 1e-9 * self.h]  # distinct nodes, oldest last
+        order = sorted(use, key=lambda j: times[j])
+        ts = times[order]
+        d = s - self.tau
+        k = int(np.searchsorted(ts, d))  # ts[k-1] < d <= ts[k]
+        lo = min(max(k - INTERPOLATION_POINTS // 2, 0), len(ts) - INTERPOLATION_POINTS)
+        pick = order[lo:lo + INTERPOLATION_POINTS]
+        w = np.zeros(self.capacity + 2)
+        w[pick] = self._lagrange(times[pick], d)
+        return w
+
+    def weights(self, t: np.ndarray, h: np.ndarray, on_grid: np.ndarray) -> np.ndarray:
+        """``W`` ((n_weights) x n) for steps starting at ``t`` with lengths ``h`` (0: a
+        padding step, which neither moves the state nor pushes); ``on_grid`` marks the
+        steps that start on a grid time ``n h``."""
+        n, M, hg = len(t), self.capacity, self.h
+        W = np.zeros((self.n_weights, n))
+        cache: dict = {}
+        for k in range(n):
+            if h[k] <= 0:
+                W[0, k] = W[M + 2, k] = W[2 * (M + 2), k] = 1.0
+                continue
+            n_g = int(np.floor(t[k] / hg + 1e-6))
+            off = t[k] - n_g * hg
+            key = (round(off / hg, 9), round(h[k] / hg, 9), bool(on_grid[k]))
+            if key not in cache:
+                # buffer node times relative to the grid start n_g h: before a push the newest
+                # sample is (n_g - 1) h, after it (off the grid) n_g h
+                first = 1 if on_grid[k] else 0
+                grid = -hg * np.arange(first, first + M)
+                col = [self._stage(off, off + c * h[k], grid) for c in (0.0, 0.5, 1.0)]
+                cache[key] = np.concatenate(col + [[1.0 if on_grid[k] else 0.0]])
+            W[:, k] = cache[key]
+        return W
 
 
 # --------------------------------------------------------------------------- coupled model
@@ -74,24 +204,34 @@ class CoupledModel:
       ``h = 0`` leaves the state unchanged, which pads a chunk to its compiled length;
     * ``chunk(n)`` the step chained n times with ``mapaccum``, compiled when a C compiler
       exists (cached on disk by a hash of the model), otherwise run by CasADi's VM.
+
+    The vehicle is ``model`` as a :class:`VehicleFunction` (linear or nonlinear magnet).
+    With ``delay_capacity > 0`` (:class:`DelayLine`) every vehicle state is followed by
+    its delay buffer (``n_loops * delay_capacity`` values, :attr:`nx_ext` per vehicle in
+    all), the loops are open, and ``step``/``chunk`` take one more per-step input ``W``
+    (:meth:`DelayLine.weights`); ``rhs`` and ``record`` are then those of the undelayed
+    loops (the buffers unused), for the static state.
     """
 
     def __init__(self, model: VehicleModel, n_vehicles: int, modes: ModalModel, torsion_coupling: str,
-                 record_outputs: Sequence[str]):
+                 record_outputs: Sequence[str], delay_capacity: int = 0):
         if torsion_coupling not in TORSION_COUPLINGS:
             raise ValueError(f"torsion_coupling {torsion_coupling!r}; expected one of {TORSION_COUPLINGS}")
         self.model = model
         self.n_vehicles = int(n_vehicles)
         self.modes = modes
         self.torsion_coupling = torsion_coupling
-        self.iface = model.interface
         self.record_outputs = tuple(record_outputs)
         self.rec_rows = np.array(model.index(list(record_outputs), "outputs"), dtype=int)
         self.nx = model.n_states
         self.nu = model.n_inputs
         self.nm = modes.n_modes
-        self.n_state = self.nx * self.n_vehicles + 2 * self.nm
+        self.n_delay = int(delay_capacity)
+        self.n_buf = model.n_loops * self.n_delay  # delay buffer values per vehicle
+        self.nx_ext = self.nx + self.n_buf
+        self.n_state = self.nx_ext * self.n_vehicles + 2 * self.nm
         self.n_rec = len(self.rec_rows)
+        self.vehicle = VehicleFunction(model, open_loops=self.n_delay > 0)
         nS = modes.n_units
         # the runtime parameter vector: name and length of each block
         self._p_blocks = [("V", 1), ("X0", self.n_vehicles), ("start", nS), ("length", nS), ("H_g", nS),
@@ -99,6 +239,11 @@ class CoupledModel:
         self.n_p = sum(n for _, n in self._p_blocks)
         self._build()
         self._chunks: dict[int, ca.Function] = {}
+
+    @property
+    def iface(self):
+        """The vehicle's interface (read only on a girder: a vehicle-only model needs none)."""
+        return self.model.interface
 
     # ------------------------------------------------------------ parameters
     def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict) -> np.ndarray:
@@ -141,16 +286,57 @@ class CoupledModel:
         Z0, Z1 = (rail_maps(CASADI, *Sm[o], ca.DM(iface.magnet_y), hg, twist)[0] for o in (0, 1))
         return ca.mtimes(Z0, qd) + V * ca.mtimes(Z1, q)
 
+    def _loads(self, xv, Xc, Xon, q, qd, ui, prm, V, rail):
+        """``(Q, u)``: the modal loads of one vehicle and its inputs without the sensor
+        accelerations (SX) from its ``rail`` terms (:func:`rail_terms`); on a rigid track
+        ``Q`` is empty and ``u`` the irregularity."""
+        iface, vf = self.iface, self.vehicle
+        if self.nm == 0:
+            return ca.SX(0, 1), ca.SX(ui)
+        rz_m, ry_m, rz_s, rzd_s, rzdd_s, load_z, load_y = rail
+        g_disp = ca.SX.zeros(self.nu, 1)
+        g_disp[iface.in_mag_z.tolist()] = rz_m
+        g_disp[iface.in_sen_z.tolist()] = rz_s
+        g_disp[iface.in_sen_zd.tolist()] = rzd_s
+        if iface.lateral:
+            g_disp[iface.in_mag_y.tolist()] = ry_m
+        if len(iface.in_mag_zd):
+            g_disp[iface.in_mag_zd.tolist()] = self._magnet_rate(V, Xc, Xon, q, qd, prm)
+        u = ui + g_disp
+        Fz = ca.DM(iface.magnet_weight) + vf.outputs(xv, u, iface.out_force_z)  # the weight rides on the girder
+        Q = ca.mtimes(load_z.T, Fz)
+        if iface.lateral:
+            Q = Q + ca.mtimes(load_y.T, vf.outputs(xv, u, iface.out_force_y))
+        return Q, u
+
+    def _delay_symbols(self):
+        """Inputs of the delayed vehicle functions: buffer, step-start controller voltage,
+        stage weights (empty without a delay)."""
+        if not self.n_delay:
+            return []
+        nl = self.model.n_loops
+        return [ca.SX.sym("buf", self.n_buf), ca.SX.sym("v0", nl), ca.SX.sym("w", self.n_delay + 2)]
+
+    def _delayed_input(self, xv, uf, dsym):
+        """``(u, v_ctrl)``: the inputs with the delayed controller voltages added to the
+        voltage inputs (open loops), and the controller voltages at ``xv``."""
+        if not dsym:
+            return uf, None
+        m, vf = self.model, self.vehicle
+        buf, v0, w = dsym
+        nl = m.n_loops
+        vc = vf.outputs(xv, uf, m.index([f"{lp}.voltage_ctrl" for lp in m.loop_names()], "outputs"))
+        if ca.depends_on(vc, uf[m.index([f"{lp}.voltage" for lp in m.loop_names()], "inputs")]):
+            raise RuntimeError("internal error: the controller voltage depends on the applied voltage")
+        vd = w[0] * vc + w[1] * v0 + ca.mtimes(ca.reshape(buf, nl, self.n_delay), w[2:])
+        E = np.zeros((self.nu, nl))
+        E[m.index([f"{lp}.voltage" for lp in m.loop_names()], "inputs"), np.arange(nl)] = 1.0
+        return uf + ca.mtimes(ca.DM(E), vd), vc
+
     def _build(self) -> None:
-        m, iface = self.model, self.iface
         nx, nu, nm = self.nx, self.nu, self.nm
-        A, B, C, D = (ca.DM(ca.sparsify(ca.DM(M))) for M in (m.A, m.B, m.C, m.D))
-        Cfz, Dfz = C[iface.out_force_z.tolist(), :], D[iface.out_force_z.tolist(), :]
-        Crec, Drec = C[self.rec_rows.tolist(), :], D[self.rec_rows.tolist(), :]
-        lat = iface.lateral
-        if lat:
-            Cfy, Dfy = C[iface.out_force_y.tolist(), :], D[iface.out_force_y.tolist(), :]
         nS = self.modes.n_units
+        vf = self.vehicle
 
         # symbols of one vehicle
         xv = ca.SX.sym("x", nx)
@@ -162,104 +348,169 @@ class CoupledModel:
         prm = {"start": ca.SX.sym("start", nS), "length": ca.SX.sym("length", nS), "H_g": ca.SX.sym("H_g", nS),
                "shape_data": ca.SX.sym("shape_data", sum(self.modes.data_sizes))}
         gp = ca.vertcat(V, prm["start"], prm["length"], prm["H_g"], prm["shape_data"])
-        u = ca.SX(ui)
+        rail = self._rail_terms(V, Xc, Xon, q, qd, qdd, prm) if nm > 0 else None
+        Q, u = self._loads(xv, Xc, Xon, q, qd, ui, prm, V, rail)
         g_acc = ca.SX.zeros(nu, 1)
-        Q = ca.SX(0, 1)
         if nm > 0:
-            rz_m, ry_m, rz_s, rzd_s, rzdd_s, load_z, load_y = self._rail_terms(V, Xc, Xon, q, qd, qdd, prm)
-            g_disp = ca.SX.zeros(nu, 1)
-            g_disp[iface.in_mag_z.tolist()] = rz_m
-            g_disp[iface.in_sen_z.tolist()] = rz_s
-            g_disp[iface.in_sen_zd.tolist()] = rzd_s
-            if lat:
-                g_disp[iface.in_mag_y.tolist()] = ry_m
-            if len(iface.in_mag_zd):
-                g_disp[iface.in_mag_zd.tolist()] = self._magnet_rate(V, Xc, Xon, q, qd, prm)
-            u = ui + g_disp
-            Fz = ca.DM(iface.magnet_weight) + ca.mtimes(Cfz, xv) + ca.mtimes(Dfz, u)  # the weight rides on the girder
-            Q = ca.mtimes(load_z.T, Fz)
-            if lat:
-                Q = Q + ca.mtimes(load_y.T, ca.mtimes(Cfy, xv) + ca.mtimes(Dfy, u))
-            g_acc[iface.in_sen_zdd.tolist()] = rzdd_s
+            g_acc[self.iface.in_sen_zdd.tolist()] = rail[4]
         self.vehicle_loads = ca.Function(
             "vehicle_loads", [xv, Xc, Xon, q, qd, ui, gp], [Q, u], ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp"],
             ["Q", "u"], _SX_OPTS)
         up = ca.SX.sym("u_part", nu)
         g_acc_f = ca.Function("g_acc", [Xc, Xon, q, qd, qdd, gp], [g_acc])
         uf = up + g_acc_f(Xc, Xon, q, qd, qdd, gp)
-        xdot = ca.mtimes(A, xv) + ca.mtimes(B, uf)
-        yrec = ca.mtimes(Crec, xv) + ca.mtimes(Drec, uf)
-        self.vehicle_rates = ca.Function(
-            "vehicle_rates", [xv, Xc, Xon, q, qd, qdd, up, gp], [xdot],
-            ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"], ["xdot"], _SX_OPTS)
+        dsym = self._delay_symbols()
+        ufull, vc = self._delayed_input(xv, uf, dsym)
+        xdot = vf.rates(xv, ufull)
+        yrec = vf.outputs(xv, ufull, self.rec_rows)
+        names = ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"] + ["buf", "v0", "w"][:len(dsym)]
+        ins = [xv, Xc, Xon, q, qd, qdd, up, gp] + dsym
+        self.vehicle_rates = ca.Function("vehicle_rates", ins, [xdot] + ([vc] if dsym else []), names,
+                                         ["xdot"] + (["v_ctrl"] if dsym else []), _SX_OPTS)
         # the recorded outputs are needed once per step only, not at every RK4 stage
-        self.vehicle_outputs = ca.Function(
-            "vehicle_outputs", [xv, Xc, Xon, q, qd, qdd, up, gp], [yrec],
-            ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"], ["y"], _SX_OPTS)
+        self.vehicle_outputs = ca.Function("vehicle_outputs", ins, [yrec], names, ["y"], _SX_OPTS)
         for fun in (self.vehicle_loads, self.vehicle_rates, self.vehicle_outputs):
             if fun.has_free():
                 raise RuntimeError(f"internal error: {fun.name()} has free variables")
         self._build_coupled()
 
-    def _build_coupled(self) -> None:
-        """The coupled right-hand side (MX, vehicles mapped), the recorder and one RK4 step."""
-        nx, nu, nm, Nv = self.nx, self.nu, self.nm, self.n_vehicles
-        X = ca.MX.sym("X", self.n_state)
-        t = ca.MX.sym("t")
-        t_on = ca.MX.sym("t_on")
-        U = ca.MX.sym("U", nu * Nv)
-        P = ca.MX.sym("P", self.n_p)
+    def _split_state(self, X):
+        """``(x, buffers, q, q')`` of the coupled state (x: nx x Nv, buffers: n_buf x Nv)."""
+        nxe, Nv, nm = self.nx_ext, self.n_vehicles, self.nm
+        Xe = ca.reshape(X[:nxe * Nv], nxe, Nv)
+        return Xe[:self.nx, :], Xe[self.nx:, :], X[nxe * Nv:nxe * Nv + nm], X[nxe * Nv + nm:]
+
+    def _rhs_parts(self, X, t, t_on, U, P, v0=None, w=None):
+        """The coupled right-hand side at a stage: ``(Xdot, Y, G, v_ctrl)`` (MX)."""
+        nu, nm, Nv = self.nu, self.nm, self.n_vehicles
         pp = self._split_p(P)
         gpm = ca.vertcat(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
-        Xv = ca.reshape(X[:nx * Nv], nx, Nv)
-        qm, qdm = X[nx * Nv:nx * Nv + nm], X[nx * Nv + nm:]
+        Xv, Bv, qm, qdm = self._split_state(X)
         Xcs = (pp["X0"] + pp["V"] * t).T  # 1 x Nv
         Xons = (pp["X0"] + pp["V"] * t_on).T
         Um = ca.reshape(U, nu, Nv)
-        loads = self.vehicle_loads.map(Nv, "serial")
-        rates = self.vehicle_rates.map(Nv, "serial")
-        Qall, Upart = loads(Xv, Xcs, Xons, qm, qdm, Um, gpm)
+        Qall, Upart = self.vehicle_loads.map(Nv, "serial")(Xv, Xcs, Xons, qm, qdm, Um, gpm)
         if nm > 0:
             qddm = ca.sum2(Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
         else:
             qddm = ca.MX(0, 1)
-        Xdot = rates(Xv, Xcs, Xons, qm, qdm, qddm, Upart, gpm)
-        Y = self.vehicle_outputs.map(Nv, "serial")(Xv, Xcs, Xons, qm, qdm, qddm, Upart, gpm)
-        rhs_out = ca.vertcat(ca.vec(Xdot), qdm, qddm)
-        rhs_on = ca.Function("coupled_rhs_on", [X, t, t_on, U, P], [rhs_out], ["X", "t", "t_on", "U", "P"], ["Xdot"])
-        rec_on = ca.Function("coupled_record_on", [X, t, t_on, U, P], [ca.vec(Y), ca.vertcat(qm, qddm)],
-                             ["X", "t", "t_on", "U", "P"], ["Y", "G"])
-        self.rhs = ca.Function("coupled_rhs", [X, t, U, P], [rhs_on(X, t, t, U, P)], ["X", "t", "U", "P"], ["Xdot"])
-        self.record = ca.Function("coupled_record", [X, t, U, P], rec_on(X, t, t, U, P),
+        extra = []
+        if self.n_delay:
+            nl = self.model.n_loops
+            v0 = ca.MX.zeros(nl, Nv) if v0 is None else v0
+            w = ca.DM(np.eye(self.n_delay + 2)[:, 0]) if w is None else w  # the undelayed loop
+            extra = [Bv, v0, w]
+        args = [Xv, Xcs, Xons, qm, qdm, qddm, Upart, gpm] + extra
+        rates = self.vehicle_rates.map(Nv, "serial")(*args)
+        Xdot, vc = (rates[0], rates[1]) if self.n_delay else (rates, None)
+        Y = self.vehicle_outputs.map(Nv, "serial")(*args)
+        Xdot_ext = ca.vertcat(Xdot, ca.MX.zeros(self.n_buf, Nv)) if self.n_delay else Xdot
+        return ca.vertcat(ca.vec(Xdot_ext), qdm, qddm), ca.vec(Y), ca.vertcat(qm, qddm), vc
+
+    def _build_coupled(self) -> None:
+        """The coupled right-hand side (MX, vehicles mapped), the recorder and one RK4 step."""
+        nu, Nv, M = self.nu, self.n_vehicles, self.n_delay
+        X = ca.MX.sym("X", self.n_state)
+        t, t_on = ca.MX.sym("t"), ca.MX.sym("t_on")
+        U = ca.MX.sym("U", nu * Nv)
+        P = ca.MX.sym("P", self.n_p)
+        dl = [ca.MX.sym("v0", self.model.n_loops, Nv), ca.MX.sym("w", M + 2)] if M else []
+        xd, Y, G, vc = self._rhs_parts(X, t, t_on, U, P, *dl)
+        names = ["X", "t", "t_on", "U", "P"] + ["v0", "w"][:len(dl)]
+        self._rhs_on = ca.Function("coupled_rhs_on", [X, t, t_on, U, P] + dl, [xd] + ([vc] if M else []), names,
+                                   ["Xdot"] + (["v_ctrl"] if M else []))
+        self._rec_on = ca.Function("coupled_record_on", [X, t, t_on, U, P] + dl, [Y, G], names, ["Y", "G"])
+        # without a delay the loops are closed; with one, the undelayed loop (weight 1 on the
+        # stage's own controller voltage): the same equilibrium, for the static state
+        undelayed = [ca.DM.zeros(self.model.n_loops, Nv), ca.DM(np.eye(M + 2)[:, 0])] if M else []
+        on = self._rhs_on(X, t, t, U, P, *undelayed)
+        self.rhs = ca.Function("coupled_rhs", [X, t, U, P], [on[0] if M else on], ["X", "t", "U", "P"], ["Xdot"])
+        self.record = ca.Function("coupled_record", [X, t, U, P], self._rec_on(X, t, t, U, P, *undelayed),
                                   ["X", "t", "U", "P"], ["Y", "G"])
-        # ---- one RK4 step
+        if M:
+            self.controller_voltage = ca.Function("coupled_v_ctrl", [X, t, U, P], [on[1]], ["X", "t", "U", "P"],
+                                                  ["v_ctrl"])
+        self.step = self._build_step()
+        if self.step.has_free():
+            raise RuntimeError("internal error: coupled_step has free variables")
+
+    def _build_step(self) -> ca.Function:
+        """One RK4 step (with the delay line's per-step weights ``W`` when there is one)."""
+        nu, Nv, M = self.nu, self.n_vehicles, self.n_delay
+        X = ca.MX.sym("X", self.n_state)
+        t = ca.MX.sym("t")
+        P = ca.MX.sym("P", self.n_p)
         U0, Uh, U1 = (ca.MX.sym(n, nu * Nv) for n in ("U0", "Uh", "U1"))
         h = ca.MX.sym("h")
+        W = ca.MX.sym("W", 3 * (M + 2) + 1) if M else None
+        ws = [W[k * (M + 2):(k + 1) * (M + 2)] for k in range(3)] if M else [None] * 3
         # every stage decides "on a span" at mid-step: with the support crossings made step
         # boundaries (simulation.timeline) the right-hand side is then smooth over each
         # step, and a crossing that falls exactly on a step start is on the right side
         tm = t + 0.5 * h
-        slope1 = rhs_on(X, t, tm, U0, P)
-        slope2 = rhs_on(X + 0.5 * h * slope1, tm, tm, Uh, P)
-        slope3 = rhs_on(X + 0.5 * h * slope2, tm, tm, Uh, P)
-        slope4 = rhs_on(X + h * slope3, t + h, tm, U1, P)
+        if M:
+            z = ca.MX.zeros(self.model.n_loops, Nv)
+            slope1, vc1 = self._rhs_on(X, t, tm, U0, P, z, ws[0])
+            Y0, G0 = self._rec_on(X, t, tm, U0, P, z, ws[0])
+            rhs = lambda Xs, ts, Us, w: self._rhs_on(Xs, ts, tm, Us, P, vc1, w)[0]  # noqa: E731
+        else:
+            slope1, vc1 = self._rhs_on(X, t, tm, U0, P), None
+            Y0, G0 = self._rec_on(X, t, tm, U0, P)
+            rhs = lambda Xs, ts, Us, w: self._rhs_on(Xs, ts, tm, Us, P)  # noqa: E731
+        slope2 = rhs(X + 0.5 * h * slope1, tm, Uh, ws[1])
+        slope3 = rhs(X + 0.5 * h * slope2, tm, Uh, ws[1])
+        slope4 = rhs(X + h * slope3, t + h, U1, ws[2])
         Xn = X + h / 6.0 * (slope1 + 2 * slope2 + 2 * slope3 + slope4)
-        Y0, G0 = rec_on(X, t, tm, U0, P)
-        self.step = ca.Function("coupled_step", [X, t, h, U0, Uh, U1, P], [Xn, Y0, G0],
-                                ["X", "t", "h", "U0", "Uh", "U1", "P"], ["Xn", "Y", "G"])
-        if self.step.has_free():
-            raise RuntimeError("internal error: coupled_step has free variables")
+        ins, names = [X, t, h, U0, Uh, U1, P], ["X", "t", "h", "U0", "Uh", "U1", "P"]
+        if M:
+            Xn = self._push(Xn, vc1, W[-1])
+            ins, names = ins + [W], names + ["W"]
+        return ca.Function("coupled_step", ins, [Xn, Y0, G0], names, ["Xn", "Y", "G"])
+
+    def _push(self, Xn, vc1, push):
+        """The state after a step with each delay buffer shifted by the step-start
+        controller voltages ``vc1`` (when ``push`` is 1; unchanged when 0)."""
+        nxe, Nv, nl = self.nx_ext, self.n_vehicles, self.model.n_loops
+        Xe = ca.reshape(Xn[:nxe * Nv], nxe, Nv)
+        buf = Xe[self.nx:, :]
+        shifted = ca.vertcat(vc1, buf[:self.n_buf - nl, :])
+        new = push * shifted + (1 - push) * buf
+        return ca.vertcat(ca.vec(ca.vertcat(Xe[:self.nx, :], new)), Xn[nxe * Nv:])
 
     def static_state(self, P: np.ndarray) -> np.ndarray:
         """The coupled state at rest for the runtime parameters ``P`` at speed 0 without
         irregularity: the parked vehicles levitating on the girder sagging under their
-        weight.  The right-hand side is affine in the state, so it is one linear solve with
-        its exact Jacobian."""
+        weight (each delay buffer holds the controller voltage of that state).  For the
+        linear vehicle the right-hand side is affine in the state, so it is one linear
+        solve with its exact Jacobian; the nonlinear one is solved by Newton's method from
+        the same start."""
         X = ca.MX.sym("X", self.n_state)
         zero_u = np.zeros(self.nu * self.n_vehicles)
         f = self.rhs(X, 0.0, zero_u, P)
-        f0, J = ca.Function("affine_rhs", [X], [f, ca.jacobian(f, X)])(np.zeros(self.n_state))
-        return -np.linalg.solve(np.asarray(J), np.asarray(f0).ravel())
+        F = ca.Function("affine_rhs", [X], [f, ca.jacobian(f, X)])
+        keep = np.ones(self.n_state, bool)  # the buffer rows have no dynamics: solved apart
+        if self.n_delay:
+            keep[:self.nx_ext * self.n_vehicles] = np.tile(np.r_[np.ones(self.nx, bool), np.zeros(self.n_buf, bool)],
+                                                           self.n_vehicles)
+        Xs = np.zeros(self.n_state)
+        for _ in range(1 if self.vehicle.linear else 50):
+            f0, J = (np.asarray(v) for v in F(Xs))
+            f0 = f0.ravel()[keep]
+            if not self.vehicle.linear and np.abs(f0).max() < 1e-13:
+                break
+            Xs[keep] = Xs[keep] - np.linalg.solve(J[np.ix_(keep, keep)], f0)
+        return self.with_history(Xs, P)
+
+    def with_history(self, X: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """``X`` with every delay buffer filled with the controller voltages of the state
+        ``X`` itself (a constant history; at rest without irregularity)."""
+        if not self.n_delay:
+            return X
+        X = np.array(X, float)
+        vc = np.asarray(self.controller_voltage(X, 0.0, np.zeros(self.nu * self.n_vehicles), P))  # nl x Nv
+        for s in range(self.n_vehicles):
+            X[s * self.nx_ext + self.nx:(s + 1) * self.nx_ext] = np.tile(vc[:, s], self.n_delay)
+        return X
 
     # ------------------------------------------------------------ hashing / compiling
     def model_hash(self) -> str:
@@ -273,9 +524,10 @@ class CoupledModel:
 
     def chunk(self, n_steps: int, compiled: bool | None = None) -> ca.Function:
         """``n_steps`` RK4 steps chained by ``mapaccum``: inputs ``X`` (initial state),
-        ``t`` and ``h`` (1 x n), ``U0, Uh, U1`` ((nu*Nv) x n), ``P``; outputs ``X_end`` (state after
-        the last step), ``Y`` (recorded vehicle outputs) and ``G`` (``[q; q'']`` of the
-        girder), both at the start of each step."""
+        ``t`` and ``h`` (1 x n), ``U0, Uh, U1`` ((nu*Nv) x n), ``P`` (and with a delay line
+        ``W``, (3 (capacity + 2) + 1) x n); outputs ``X_end`` (state after the last step),
+        ``Y`` (recorded vehicle outputs) and ``G`` (``[q; q'']`` of the girder), both at the
+        start of each step."""
         key = (n_steps, compiled)
         if key in self._chunks:
             return self._chunks[key]
@@ -287,8 +539,9 @@ class CoupledModel:
         Xs, Ys, Gs = accum(*ins)
         acc = ca.Function(name, ins, [Xs[:, -1], Ys, Gs], self.step.name_in(), ["X_end", "Y", "G"])
         want = compiler_available() is not None if compiled is None else compiled
-        fun = codegen.compiled(acc, name, f"{self.model.kind} vehicle x {self.n_vehicles}, {self.nm} girder modes") \
-            if want else acc
+        what = f"{self.model.kind} vehicle ({self.model.magnet} magnet) x {self.n_vehicles}, {self.nm} girder modes" + \
+            (f", delay line of {self.n_delay}" if self.n_delay else "")
+        fun = codegen.compiled(acc, name, what) if want else acc
         self._chunks[key] = fun
         return fun
 
@@ -348,9 +601,10 @@ class GroundSolver:
         self.V, self.Vinv, self.CV, self.D = Vm, Vinv, C @ Vm, D
         self.h = h
 
-    def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray):
+    def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
         """Steps with inputs U0, Uh, U1 (nu x n): returns (x_end, Y (n_rec x n)) where Y is
-        recorded at the start of each step, as in the compiled step."""
+        recorded at the start of each step, as in the compiled step (``t0``, the time of
+        the first step, does not matter to an LTI vehicle)."""
         from scipy.signal import lfilter
 
         W = self.Vinv @ (self.G @ np.vstack([U0, Uh, U1]))  # (nx, n) complex, modal
@@ -364,27 +618,66 @@ class GroundSolver:
         return (self.V @ Znext[:, -1]).real, Y
 
 
+class CompiledGround:
+    """One vehicle alone on rigid ground through the compiled RK4 step of the vehicle-only
+    coupled model (no girder modes): the ground phase of a nonlinear vehicle or of one
+    with a delay line, where the exact LTI map of :class:`GroundSolver` does not apply.
+    ``run`` has :meth:`GroundSolver.run`'s contract; the state carries the delay buffer."""
+
+    CHUNK = 512  # steps per compiled call (the last call of a run is padded with h = 0)
+
+    def __init__(self, model: VehicleModel, h: float, record: tuple, delay: DelayLine | None,
+                 compiled: bool | None = None):
+        self.cm = coupled_model(model, 1, ModalModel([], [], ()), TORSION_COUPLINGS[0], record,
+                                delay.capacity if delay else 0)
+        self.h, self.delay = h, delay
+        self.fun = self.cm.chunk(self.CHUNK, compiled)
+        self.P = self.cm.parameter_vector(0.0, [0.0], ModalModel([], [], ()).runtime_parameters())
+
+    def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
+        n, K, h = U0.shape[1], self.CHUNK, self.h
+        x, Ys = np.asarray(x0, float), []
+        for j in range(0, n, K):
+            k = min(K, n - j)
+            hh = np.zeros((1, K))
+            hh[0, :k] = h
+            tt = t0 + h * (j + np.minimum(np.arange(K), k))[None, :]
+            pad = [np.pad(Ux[:, j:j + k], ((0, 0), (0, K - k))) for Ux in (U0, Uh, U1)]
+            extra = [self.delay.weights(tt[0], hh[0], hh[0] > 0)] if self.delay else []
+            Xe, Y, _ = self.fun(x, tt, hh, *pad, self.P, *extra)
+            x = Xe.full().ravel()
+            Ys.append(Y.full()[:, :k])
+        return x, np.hstack(Ys) if Ys else np.zeros((self.cm.n_rec, 0))
+
+
 _COUPLED: dict = {}
 
 
 def coupled_model(model: VehicleModel, slots: int, modes: ModalModel, torsion_coupling: str,
-                  record: tuple) -> CoupledModel:
+                  record: tuple, delay_capacity: int = 0) -> CoupledModel:
     """The coupled model of a vehicle model with ``slots`` vehicle slots on ``modes``, built
     once per process for each (vehicle, slots, modal structure, torsion coupling, recorded
-    outputs); everything else (speed, positions, spans, omega, zeta, shape data) is
-    runtime data."""
-    key = (model.model_hash, slots, modes.structure_key(), torsion_coupling, record)
+    outputs, delay-line capacity); everything else (speed, positions, spans, omega, zeta,
+    shape data, the delay itself) is runtime data.  The vehicle's hash names its magnet
+    model."""
+    key = (model.model_hash, slots, modes.structure_key(), torsion_coupling, record, int(delay_capacity))
     if key not in _COUPLED:
-        _COUPLED[key] = CoupledModel(model, slots, modes, torsion_coupling, record)
+        _COUPLED[key] = CoupledModel(model, slots, modes, torsion_coupling, record, delay_capacity)
     return _COUPLED[key]
 
 
 _GROUND: dict = {}
 
 
-def ground_solver(model: VehicleModel, h: float, record: tuple) -> GroundSolver:
-    """The exact RK4 ground map of a vehicle model for step h, built once per process."""
-    key = (model.model_hash, h, record)
+def ground_solver(model: VehicleModel, h: float, record: tuple, delay: DelayLine | None = None,
+                  compiled: bool | None = None):
+    """The ground phase of a vehicle model for step h, built once per process: the exact
+    RK4 map :class:`GroundSolver` of the linear vehicle without a delay, else the compiled
+    vehicle-only step :class:`CompiledGround`."""
+    key = (model.model_hash, h, record, delay.capacity if delay else 0, delay.tau if delay else 0.0, compiled)
     if key not in _GROUND:
-        _GROUND[key] = GroundSolver(model, h, model.index(list(record), "outputs"))
+        if model.magnet == "linear" and delay is None:
+            _GROUND[key] = GroundSolver(model, h, model.index(list(record), "outputs"))
+        else:
+            _GROUND[key] = CompiledGround(model, h, record, delay, compiled)
     return _GROUND[key]

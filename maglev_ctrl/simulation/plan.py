@@ -21,10 +21,12 @@ from ..config.scenario import VEHICLE_GROUPS, Scenario, default_scenario
 from ..guideway.girder import GirderProperties
 from ..guideway.layout import Ground, Layout, Span
 from ..guideway.modal import FAMILIES, ModalModel
-from ..vehicle.model import VehicleModel, build_vehicle
+from ..vehicle.model import SIMPLE_KINDS, VehicleModel, build_vehicle
+from .kernel import DelayLine, delay_capacity
 from .timeline import Timeline
 
-__all__ = ["SimulationError", "RunPlan", "check_run", "build_layout", "record_names", "rk4_step_limit",
+__all__ = ["SimulationError", "RunPlan", "check_run", "build_layout", "record_names", "tracked_names",
+           "rk4_step_limit", "plan_vehicle", "plan_delay",
            "parked_positions", "initial_mode_index",
            "memory_estimate", "MEMORY_FRACTION", "FAMILIES_2D", "reference_offset"]
 
@@ -130,6 +132,13 @@ class RunPlan:
     dt_limit: float
     timeline: Timeline
     memory_bytes: int
+    tracked: tuple = ()  # outputs the kernel also returns for the magnet summaries (not stored)
+    delay: DelayLine | None = None  # the loop delay line (controller.loop_delay_s > 0)
+
+    @property
+    def kernel_outputs(self) -> tuple:
+        """The vehicle outputs every compiled step returns: the recorded ones, then the tracked."""
+        return tuple(self.record) + tuple(self.tracked)
 
     @property
     def n_modes(self) -> int:
@@ -213,7 +222,7 @@ def check_run(scenario: Scenario | None = None, params: Params | None = None,
     ``layout`` replaces the scenario's guideway (any mode providers, e.g. FE-built spans)."""
     sc = scenario or default_scenario()
     p = params or default_params()
-    model = build_vehicle(p, sc.model)
+    model = plan_vehicle(sc, p)
     ev = _check_vehicle(sc, p, model)
     layout = build_layout(sc, p) if layout is None else layout
     modes = None
@@ -221,6 +230,7 @@ def check_run(scenario: Scenario | None = None, params: Params | None = None,
         modes = layout.modal_model(FAMILIES if model.kind == "3d" else FAMILIES_2D)
     dt_limit = _check_step(sc, ev, modes)
     record = record_names(model, sc.vehicle_channels)
+    delay = plan_delay(sc, p, model)
     x_first = reference_offset(model)
     X0 = np.array([-x_first - i * sc.vehicle_spacing_m for i in range(sc.n_vehicles)])
     length = layout.total_length if layout else sc.run_in_m + sc.run_out_m
@@ -237,11 +247,51 @@ def check_run(scenario: Scenario | None = None, params: Params | None = None,
         t_end = (length + (sc.n_vehicles - 1) * sc.vehicle_spacing_m) / sc.speed + sc.extra_time_s
     n_steps = int(math.ceil(t_end / sc.dt_s - 1e-9))
     plan = RunPlan(sc, p, model, layout, modes, record, X0, x_first, length, t_end, n_steps, dt_limit,
-                   Timeline.empty(n_steps, sc.n_vehicles), 0)
+                   Timeline.empty(n_steps, sc.n_vehicles), 0, tracked_names(model, record), delay)
     plan.memory_bytes = memory_estimate(plan)
     _check_memory(plan)
     plan.timeline = Timeline.of(layout, plan.iface, X0, sc.speed, sc.dt_s, n_steps)
     return plan
+
+
+# ---- magnet model and loop delay
+def plan_vehicle(sc: Scenario, p: Params) -> VehicleModel:
+    """The vehicle model of a run: ``scenario.model`` with the magnet law
+    ``scenario.magnet_model`` (the simple kinds have no magnets: only 'linear')."""
+    if sc.model in SIMPLE_KINDS and sc.magnet_model != "linear":
+        raise SimulationError(f"{sc.source}: key 'scenario.magnet_model': value {sc.magnet_model!r} with the "
+                              f"{sc.model} vehicle, which has no magnets; expected 'linear'")
+    return build_vehicle(p, sc.model, sc.magnet_model)
+
+
+def plan_delay(sc: Scenario, p: Params, model: VehicleModel) -> DelayLine | None:
+    """The delay line of a run with ``controller.loop_delay_s > 0`` (None without a delay
+    or without control loops); the CVODES path has none."""
+    tau = float(p["controller.loop_delay_s"])
+    if tau == 0 or not model.n_loops:
+        return None
+    if sc.integrator != "rk4":
+        raise SimulationError(f"{sc.source}: key 'scenario.integrator': value {sc.integrator!r} with "
+                              f"controller.loop_delay_s = {tau!r}; expected 'rk4' (only the fixed-step path has the "
+                              f"delay line) or a loop delay of 0")
+    return DelayLine(tau, sc.dt_s, delay_capacity(tau, sc.dt_s))
+
+
+def tracked_names(model: VehicleModel, record: Sequence[str]) -> tuple[str, ...]:
+    """The outputs the magnet summaries read at every step beyond the recorded ones: with
+    the linear magnet each magnet's gap and its loop's current (the validity figure), with
+    the nonlinear one every loop's applied voltage and current and every magnet's contact
+    force (saturation and contact events); none for a kind without loops."""
+    if not model.n_loops:
+        return ()
+    loops, mags = model.loop_names(), model.groups["magnets"]
+    want = [f"{m}.gap" for m in mags] + [f"{lp}.current" for lp in loops]
+    if model.magnet != "linear":
+        want = [f"{lp}.voltage" for lp in loops] + [f"{lp}.current" for lp in loops] + \
+            [f"{m}.contact_force_z" for m in mags if f"{m}.contact_force_z" in model.output_names]
+    have = set(record)
+    return tuple(n for n in want if n not in have)
+# ---- end magnet model and loop delay
 
 
 # ---- parked runs (scenario.speed_kmh = 0)

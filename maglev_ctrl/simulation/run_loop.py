@@ -1,7 +1,13 @@
 """The fixed-step run loop: three phases on one time line.
 
+With a loop delay (:class:`~.kernel.DelayLine`) every vehicle state carries its delay
+buffer (``coupled.nx_ext`` values) through all phases, and every compiled call gets the
+delay line's per-step weights.
+
 1. a vehicle whose magnets and sensors are all on rigid ground runs alone, by the exact
-   RK4 map of its LTI model in modal coordinates (:class:`~.kernel.GroundSolver`);
+   RK4 map of its LTI model in modal coordinates (:class:`~.kernel.GroundSolver`), or,
+   for a nonlinear magnet or a loop delay, by the compiled vehicle-only RK4 step
+   (:class:`~.kernel.CompiledGround`);
 2. while any vehicle may be on a span, the vehicles there and every girder mode run
    together through the compiled RK4 steps of the coupled model (chunks of :data:`CHUNK`
    steps, support crossings made step boundaries);
@@ -59,12 +65,15 @@ class FixedStepLoop:
     """One fixed-step run over a plan's time line (see the module text)."""
 
     def __init__(self, plan, inputs, recorder: Recorder, coupled, chunk, ground,
-                 progress: Callable[[int], None]):
+                 progress: Callable[[int], None], delay=None):
         self.plan, self.inputs, self.rec = plan, inputs, recorder
         self.coupled, self.chunk, self.ground = coupled, chunk, ground
         self.progress = progress
+        self.delay = delay  # the DelayLine, None without a loop delay
         Nv, nm = plan.sc.n_vehicles, plan.n_modes
-        self.xv = [np.zeros(plan.model.n_states) for _ in range(Nv)]
+        # the static state x = 0 (its controller voltage, the delay history, is 0)
+        self.nxe = plan.model.n_states + (plan.model.n_loops * delay.capacity if delay else 0)
+        self.xv = [np.zeros(self.nxe) for _ in range(Nv)]
         self.done_v = [0] * Nv  # steps integrated per vehicle
         self.q, self.qd = np.zeros(nm), np.zeros(nm)
         self.n_girder = 0  # steps of the girder time line done
@@ -76,7 +85,7 @@ class FixedStepLoop:
         plan = self.plan
         act = [i for i, (a, b) in enumerate(plan.timeline.windows) if a < b]
         if self.coupled is not None and act:
-            nx, nm, K = plan.model.n_states, plan.n_modes, plan.timeline.slots
+            nx, nm, K = self.nxe, plan.n_modes, plan.timeline.slots
             X0pos = np.full(K, FAR)
             X0pos[:len(act)] = plan.X0[act]
             X = self.coupled.static_state(self.coupled.parameter_vector(0.0, X0pos, plan.modal_parameters()))
@@ -127,7 +136,7 @@ class FixedStepLoop:
             n0 = self.done_v[i]
             k = min(GROUND_CHUNK, n1 - n0)
             U = self.inputs(n0 * h + 0.5 * h * np.arange(2 * k + 1), [i])
-            self.xv[i], Y = self.ground.run(self.xv[i], U[:, 0:-1:2], U[:, 1::2], U[:, 2::2])
+            self.xv[i], Y = self.ground.run(self.xv[i], U[:, 0:-1:2], U[:, 1::2], U[:, 2::2], n0 * h)
             self.rec.store_vehicle(i, n0, Y)
             self.done_v[i] = n0 + k
             self.progress(k)
@@ -163,7 +172,7 @@ class FixedStepLoop:
     def coupled_segment(self, seg) -> None:
         """Vehicles ``seg.active`` and the girder modes together over steps [n0, n1)."""
         plan, rec = self.plan, self.rec
-        h, nx, nm, n_rec = plan.sc.dt_s, plan.model.n_states, plan.n_modes, len(plan.record)
+        h, nx, nm, n_rec = plan.sc.dt_s, self.nxe, plan.n_modes, self.coupled.n_rec
         act, K = seg.active, plan.timeline.slots
         X0pos = np.full(K, FAR)
         X0pos[:len(act)] = plan.X0[list(act)]
@@ -175,7 +184,9 @@ class FixedStepLoop:
             k = min(CHUNK, len(ts) - j)
             tt, hh, Uf = self._chunk_inputs(ts, hs, j, k, act, K)
             Xin = np.concatenate([*(self.xv[i] for i in act), np.zeros(nx * (K - len(act))), self.q, self.qd])
-            Xe, Y, G = self.chunk(Xin, tt[None, :], hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2], P)
+            extra = [self.delay.weights(tt, hh[0], np.r_[on_grid[j:j + k], np.zeros(CHUNK - k, bool)])] \
+                if self.delay else []
+            Xe, Y, G = self.chunk(Xin, tt[None, :], hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2], P, *extra)
             keep = np.flatnonzero(on_grid[j:j + k])
             Xe, Y, G = Xe.full().ravel(), Y.full()[:, keep], G.full()[:, keep]
             if len(keep):

@@ -94,7 +94,9 @@ class Simulation:
         slots = self.plan.timeline.slots
         if slots == 0:
             return None
-        return coupled_model(self.model, slots, self.modes, self.p["guideway.torsion_coupling"], tuple(self.record))
+        delay = self.plan.delay
+        return coupled_model(self.model, slots, self.modes, self.p["guideway.torsion_coupling"],
+                             self.plan.kernel_outputs, delay.capacity if delay else 0)
 
     def run(self, on_progress: Callable[[float], None] | None = None) -> SimulationResult:
         """Integrate; ``on_progress(fraction)`` is called as the run advances (raising
@@ -106,10 +108,10 @@ class Simulation:
         with sigint_deferred() as flag:  # SIGINT stops the run between compiled calls
             cm = self.coupled_model()
             chunk = cm.chunk(CHUNK, self.compiled) if cm else None
-            ground = ground_solver(self.model, h, tuple(self.record))
+            ground = ground_solver(self.model, h, plan.kernel_outputs, plan.delay, self.compiled)
             t_build = _time.perf_counter() - t0
             rec = Recorder(plan, self.girder.maps())
-            loop = FixedStepLoop(plan, self.inputs, rec, cm, chunk, ground, self._reporter(on_progress))
+            loop = FixedStepLoop(plan, self.inputs, rec, cm, chunk, ground, self._reporter(on_progress), plan.delay)
             if self.sc.speed == 0:  # a parked run starts at rest on the sagging girder
                 loop.start_parked(initial_mode_index(self.sc, self.modes), self.sc.initial_mode_velocity)
             complete = loop.run(flag)
