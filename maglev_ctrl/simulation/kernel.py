@@ -290,9 +290,9 @@ class CoupledModel:
         """``(Q, u)``: the modal loads of one vehicle and its inputs without the sensor
         accelerations (SX) from its ``rail`` terms (:func:`rail_terms`); on a rigid track
         ``Q`` is empty and ``u`` the irregularity."""
-        iface, vf = self.iface, self.vehicle
         if self.nm == 0:
             return ca.SX(0, 1), ca.SX(ui)
+        iface, vf = self.iface, self.vehicle
         rz_m, ry_m, rz_s, rzd_s, rzdd_s, load_z, load_y = rail
         g_disp = ca.SX.zeros(self.nu, 1)
         g_disp[iface.in_mag_z.tolist()] = rz_m
