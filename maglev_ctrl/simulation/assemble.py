@@ -17,6 +17,7 @@ import numpy as np
 from .. import __version__
 from ..analysis.code_checks import check_summary
 from .design_checks import design_checks
+from .magnet_summary import MagnetTracker
 from .results import SimulationResult
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -37,6 +38,7 @@ class Recorder:
         self.maps = girder_maps
         self.girder = {name: np.zeros(n_keep) for name in girder_maps}
         self.stats: dict[str, list] = {}  # name -> [max, min, t_max, t_min]
+        self.magnets = MagnetTracker(plan)  # validity figure, saturation, contact events
 
     def track(self, name: str, values: np.ndarray, n0: int) -> None:
         """Update the extremes of a channel with the values of steps n0, n0 + 1, ..."""
@@ -62,6 +64,7 @@ class Recorder:
         and tracked), then those of ``plan.tracked`` when present (for the magnet
         summaries only)."""
         n_rec = len(self.plan.record)
+        self.magnets.store(i, n0, Y)
         Y = Y[:n_rec]
         for r, name in enumerate(self.plan.record):
             self.track(f"vehicle{i + 1}.{name}", Y[r], n0)
@@ -115,7 +118,7 @@ def summarize(plan: "RunPlan", stats: dict, messages: list[str], n_done: int, in
     """The summary values of a run from the channel extremes (appends the validity
     messages); ``simulated_time_s`` is the time actually integrated (``n_done`` steps)."""
     sc, z_o = plan.sc, plan.p["vehicle.magnet.nominal_gap"]
-    S: dict = {"model": sc.model, "speed_kmh": sc.speed_kmh, "n_vehicles": sc.n_vehicles,
+    S: dict = {"model": sc.model, "magnet_model": sc.magnet_model, "speed_kmh": sc.speed_kmh, "n_vehicles": sc.n_vehicles,
                "simulated_time_s": n_done * sc.dt_s, "dt_s": sc.dt_s}
     if interrupted:
         S["interrupted"] = True
@@ -174,6 +177,7 @@ def assemble_result(plan: "RunPlan", rec: Recorder, girder: "GirderOutputs", n_d
         channels[name] = v[::every]
         rec.track(name, v, 0)
     summary = summarize(plan, rec.stats, messages, n_done, not complete)
+    summary.update(rec.magnets.summary(messages))
     checks, check_messages = design_checks(plan, girder, time, channels, summary)
     summary.update(check_summary(checks))
     messages += check_messages

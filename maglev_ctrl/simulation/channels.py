@@ -103,6 +103,8 @@ class Summary:
 S = Summary
 SUMMARIES: dict[str, Summary] = {
     "model": S("-", "vehicle kind: '3d', '2d', 'moving_forces' or 'sprung_mass' (scenario.model)"),
+    "magnet_model": S("-", "magnet law of the run: 'linear' (Eqs. 23-24) or 'nonlinear' (Eqs. 18-19 with the "
+                           "vehicle.limits) (scenario.magnet_model)"),
     "speed_kmh": S("km/h", "running speed"),
     "n_vehicles": S("-", "vehicles in the train"),
     "simulated_time_s": S("s", "simulated time (of an interrupted run: the part that was integrated)"),
@@ -152,6 +154,36 @@ def _check_summaries() -> dict[str, Summary]:
     return out
 
 
+def _magnet_summaries() -> dict[str, Summary]:
+    """The magnet summaries of :mod:`maglev_ctrl.simulation.magnet_summary`."""
+    lin, nl = "linear-magnet run", "nonlinear run"
+    return {
+        "magnet_linearisation_error_max": S("-", f"{lin}: largest |F_lin - F_nl| / F_o of any magnet, F_nl from "
+                                                 "Eq. 18 at its absolute gap and current (the validity figure)",
+                                            sweep=True),
+        "magnet_linearisation_error_time_s": S("s", f"{lin}: when that largest error occurs"),
+        "magnet_linearisation_error_position_m": S("m", f"{lin}: where (the magnet's position along the track)"),
+        "magnet_linearisation_error_name": S("-", f"{lin}: at which magnet ('vehicle1.bogie2.magnet3')"),
+        "voltage_saturation_time_s": S("s", f"{nl}: time with at least one loop at the chopper voltage limit",
+                                       sweep=True),
+        "voltage_saturation_worst_loop_time_s": S("s", f"{nl}: time the longest-saturated loop is at the voltage "
+                                                       "limit"),
+        "voltage_saturation_worst_loop_name": S("-", f"{nl}: that loop ('vehicle1.bogie1.loop2')"),
+        "current_saturation_time_s": S("s", f"{nl}: time with at least one loop at the current limit", sweep=True),
+        "current_saturation_worst_loop_time_s": S("s", f"{nl}: time the longest-saturated loop is at the current "
+                                                       "limit"),
+        "current_saturation_worst_loop_name": S("-", f"{nl}: that loop"),
+        "contact_events": S("-", f"{nl}: number of contact events (a magnet touches the rail or a skid lands; "
+                                 "each is listed in the messages)", sweep=True),
+        "contact_first_time_s": S("s", f"{nl}: start of the first contact event"),
+        "contact_first_position_m": S("m", f"{nl}: position along the track of that magnet then"),
+        "contact_first_magnet_name": S("-", f"{nl}: its magnet"),
+        "contact_peak_force_N": S("N", f"{nl}: largest contact force of any event", sweep=True),
+        "contact_peak_magnet_name": S("-", f"{nl}: the magnet of that event"),
+    }
+
+
+SUMMARIES.update(_magnet_summaries())
 SUMMARIES.update(_check_summaries())
 # the check keys that are strings, not numbers, in a summary or sweep row
 TEXT_SUMMARY_SUFFIXES = ("_verdict", "_name", "_source")
@@ -177,8 +209,29 @@ def unrecorded_summaries(vehicle_channels: Iterable[str], keys: Iterable[str] | 
 def unavailable_summaries(summary: Mapping[str, Any], vehicle_channels: Iterable[str] = ()) -> dict[str, str]:
     """``{key: why}`` for the summaries that are NaN (not computable in this run)."""
     nan = [k for k, v in summary.items() if isinstance(v, float) and math.isnan(v)]
-    why = {**_kind_reasons(summary.get("model"), nan), **unrecorded_summaries(vehicle_channels, nan)}
+    why = {**_magnet_reasons(summary, nan), **_kind_reasons(summary.get("model"), nan),
+           **unrecorded_summaries(vehicle_channels, nan)}
     return {k: why.get(k, "not available for this run (no such response in this model or layout)") for k in nan}
+
+
+def _magnet_reasons(summary: Mapping[str, Any], keys: Iterable[str]) -> dict[str, str]:
+    """Why a magnet summary (:func:`_magnet_summaries`) is NaN in a run."""
+    mm = summary.get("magnet_model")
+    out = {}
+    for k in keys:
+        if not k.startswith(("magnet_linearisation", "voltage_saturation", "current_saturation", "contact_")):
+            continue
+        if k.startswith("magnet_linearisation"):
+            out[k] = "not available: the validity figure is that of a linear-magnet run (scenario.magnet_model = " \
+                     "'linear')"
+        elif mm == "linear":
+            out[k] = "not available: a linear-magnet run has no voltage or current limit and no contact " \
+                     "(scenario.magnet_model = 'nonlinear' has)"
+        elif k.startswith("contact_"):
+            out[k] = "no contact event in this run"
+        else:
+            out[k] = "not available: that limit is infinite (vehicle.limits)"
+    return out
 
 
 GAP_SUMMARIES = ("gap_deviation_max_m", "gap_min_m", "gap_max_m", "physically_valid")
@@ -195,7 +248,9 @@ def _kind_reasons(model: Any, keys: Iterable[str]) -> dict[str, str]:
     return {k: f"not available: the {model} vehicle has no gap sensors" if k in GAP_SUMMARIES else
             f"not available: the {model} vehicle has no control loops" if k in LOOP_SUMMARIES else
             f"not available: the {model} vehicle has no cabin"
-            for k in keys if k in GAP_SUMMARIES + LOOP_SUMMARIES or k.startswith("cabin")}
+            for k in keys if k in GAP_SUMMARIES + LOOP_SUMMARIES or k.startswith("cabin")} | \
+        {k: f"not available: the {model} vehicle has no magnets or control loops" for k in keys
+         if k.startswith(("magnet_linearisation", "voltage_saturation", "current_saturation", "contact_"))}
 
 
 def point_label(fraction: float) -> str:
