@@ -12,7 +12,10 @@ Cases (3D vehicle, Table 1-5 parameters):
 3. a short span crossing (10 m + 25 m + 5 m) by the CVODES reference path against the
    compiled fast path: ratio CVODES / fast;
 4. ten vehicles (d_v = 12.1 m) at 230 km/h over one 25 m span: wall time against the
-   simulated time (real-time factor, target > 1) and peak memory of the result.
+   simulated time (real-time factor, target > 1) and peak memory of the result;
+5. the base case with the nonlinear magnet (scenario.magnet_model, target <= 2x the linear
+   one) and with a 0.2 ms loop delay on every loop (the delay line), each against the
+   linear undelayed base case measured in the same function (:func:`magnet_and_delay`).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import sys
 import tempfile
 import time
 
+from maglev_ctrl.config.params import default_params
 from maglev_ctrl.config.scenario import load_scenario
 from maglev_ctrl.simulation.simulate import Simulation
 
@@ -83,7 +87,23 @@ def main() -> int:
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"{'  result size MB / peak RSS MB of this process':<52} {nbytes / 2**20:9.1f} {rss:9.0f}")
     del first
+    magnet_and_delay(rep)
     return 0
+
+
+def magnet_and_delay(rep: int) -> None:
+    """Case 5: nonlinear magnet and loop delay line against the linear base case (cached runs)."""
+    base = load_scenario()
+    nonlinear = load_scenario(overrides={"scenario.magnet_model": "nonlinear"})
+    delayed = default_params().with_overrides({"controller.loop_delay_s": 0.2e-3})
+    for sc, p in ((base, None), (nonlinear, None), (base, delayed)):
+        Simulation(sc, p).run()  # build and compile once
+    t_lin, _ = timed(lambda: Simulation(base), rep)
+    t_nl, _ = timed(lambda: Simulation(nonlinear), rep)
+    t_del, _ = timed(lambda: Simulation(base, delayed), rep)
+    print(f"{'base case, linear magnet (cached)':<52} {t_lin:9.3f} {1.0:9.2f}")
+    print(f"{'base case, nonlinear magnet (target <= 2x)':<52} {t_nl:9.3f} {t_nl / t_lin:9.2f}")
+    print(f"{'base case, linear, 0.2 ms delay line on all loops':<52} {t_del:9.3f} {t_del / t_lin:9.2f}")
 
 
 if __name__ == "__main__":

@@ -35,7 +35,7 @@ def run_cvodes(sim: "Simulation") -> SimulationResult:
     plan, sc = sim.plan, sim.sc
     h, N, Nv = sc.dt_s, plan.n_steps, sc.n_vehicles
     t0 = _time.perf_counter()
-    cm = coupled_model(sim.model, Nv, plan.modes, plan.p["guideway.torsion_coupling"], tuple(plan.record))
+    cm = coupled_model(sim.model, Nv, plan.modes, plan.p["guideway.torsion_coupling"], plan.kernel_outputs)
     nm = cm.nm
     P = cm.parameter_vector(sc.speed, plan.X0, plan.modal_parameters())
     t_half = 0.5 * h * np.arange(2 * N + 1)
@@ -58,7 +58,7 @@ def run_cvodes(sim: "Simulation") -> SimulationResult:
     Y, G = Y.full(), G.full()
     t2 = _time.perf_counter()
     rec = Recorder(plan, sim.girder.maps())
-    n_rec = len(plan.record)
+    n_rec = cm.n_rec  # the recorded outputs and those the magnet summaries read
     for i in range(Nv):
         rec.store_vehicle(i, 0, Y[i * n_rec:(i + 1) * n_rec])
     rec.store_girder(0, G[:nm], G[nm:])

@@ -101,6 +101,7 @@ class VehicleFunction:
 
 
 # --------------------------------------------------------------------------- delay line
+NEWTON_MAX_ITERATIONS = 50  # static state of a nonlinear vehicle (Newton converges in a few)
 INTERPOLATION_POINTS = 4  # cubic Lagrange interpolation of the stored samples: error O(h^4)
 
 
@@ -493,12 +494,12 @@ class CoupledModel:
             keep[:self.nx_ext * self.n_vehicles] = np.tile(np.r_[np.ones(self.nx, bool), np.zeros(self.n_buf, bool)],
                                                            self.n_vehicles)
         Xs = np.zeros(self.n_state)
-        for _ in range(1 if self.vehicle.linear else 50):
+        for _ in range(1 if self.vehicle.linear else NEWTON_MAX_ITERATIONS):
             f0, J = (np.asarray(v) for v in F(Xs))
-            f0 = f0.ravel()[keep]
-            if not self.vehicle.linear and np.abs(f0).max() < 1e-13:
+            dX = np.linalg.solve(J[np.ix_(keep, keep)], f0.ravel()[keep])
+            Xs[keep] = Xs[keep] - dX
+            if np.abs(dX).max() <= 1e-14 * (1.0 + np.abs(Xs).max()):  # converged (quadratically)
                 break
-            Xs[keep] = Xs[keep] - np.linalg.solve(J[np.ix_(keep, keep)], f0)
         return self.with_history(Xs, P)
 
     def with_history(self, X: np.ndarray, P: np.ndarray) -> np.ndarray:
