@@ -96,14 +96,16 @@ def magnet_and_delay(rep: int) -> None:
     base = load_scenario()
     nonlinear = load_scenario(overrides={"scenario.magnet_model": "nonlinear"})
     delayed = default_params().with_overrides({"controller.loop_delay_s": 0.2e-3})
-    for sc, p in ((base, None), (nonlinear, None), (base, delayed)):
+    for sc, p in ((base, None), (nonlinear, None), (base, delayed), (nonlinear, delayed)):
         Simulation(sc, p).run()  # build and compile once
     t_lin, _ = timed(lambda: Simulation(base), rep)
     t_nl, _ = timed(lambda: Simulation(nonlinear), rep)
     t_del, _ = timed(lambda: Simulation(base, delayed), rep)
+    t_nld, _ = timed(lambda: Simulation(nonlinear, delayed), rep)
     print(f"{'base case, linear magnet (cached)':<52} {t_lin:9.3f} {1.0:9.2f}")
     print(f"{'base case, nonlinear magnet (target <= 2x)':<52} {t_nl:9.3f} {t_nl / t_lin:9.2f}")
     print(f"{'base case, linear, 0.2 ms delay line on all loops':<52} {t_del:9.3f} {t_del / t_lin:9.2f}")
+    print(f"{'  nonlinear + delay line / nonlinear (its own cost)':<52} {t_nld:9.3f} {t_nld / t_nl:9.2f}")
 
 
 if __name__ == "__main__":

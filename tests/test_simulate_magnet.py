@@ -15,6 +15,7 @@ from maglev_ctrl.config.params import default_params
 from maglev_ctrl.config.scenario import load_scenario
 from maglev_ctrl.guideway.irregularity import IrregularityProfile
 from maglev_ctrl.simulation import plan as plan_module
+from maglev_ctrl.simulation.kernel import CompiledGround, GroundSolver
 from maglev_ctrl.simulation.simulate import Simulation, SimulationError
 from maglev_ctrl.vehicle.model import build_vehicle
 
@@ -162,3 +163,18 @@ def test_saturation_and_contact_summaries_are_those_of_the_channels():
 def test_simple_kinds_refuse_the_nonlinear_magnet():
     with pytest.raises(SimulationError, match="magnet_model"):
         Simulation(load_scenario(overrides={"scenario.model": "moving_forces", "scenario.magnet_model": "nonlinear"}))
+
+
+def test_compiled_ground_step_is_the_exact_ground_map_for_the_linear_vehicle():
+    """The vehicle-only compiled RK4 step (the ground phase of nonlinear or delayed runs)
+    and the exact modal RK4 map of the linear vehicle give the same steps (1e-9)."""
+    sim = Simulation(load_scenario(overrides=SHORT))
+    m, rec, h = sim.model, sim.plan.kernel_outputs, sim.sc.dt_s
+    n = 700  # more than one compiled call, the last one padded
+    U = sim.inputs(0.5 * h * np.arange(2 * n + 1) + 0.3, [0])
+    args = (np.zeros(m.n_states), U[:, 0:-1:2], U[:, 1::2], U[:, 2::2])
+    x1, Y1 = GroundSolver(m, h, m.index(list(rec), "outputs")).run(*args)
+    x2, Y2 = CompiledGround(m, h, rec, None).run(*args)
+    assert np.abs(Y1).max() > 0
+    np.testing.assert_allclose(Y2, Y1, rtol=0, atol=1e-9 * np.abs(Y1).max())
+    np.testing.assert_allclose(x2, x1, rtol=0, atol=1e-9 * np.abs(x1).max())
