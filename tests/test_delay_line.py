@@ -134,3 +134,57 @@ def test_cvodes_refuses_a_delay():
     p = default_params().with_overrides({"controller.loop_delay_s": 1e-3})
     with pytest.raises(SimulationError, match="loop_delay_s"):
         Simulation(load_scenario(overrides={"scenario.integrator": "cvodes"}), p)
+
+
+class Bump:
+    """A smooth dip of the right plate (amplitude a, width w at x0), zero elsewhere."""
+
+    n_harmonics = 1
+
+    def __init__(self, x0: float = 40.0, w: float = 1.0, a: float = 2e-4):
+        self.x0, self.w, self.a = x0, w, a
+
+    def evaluate(self, channel, x, order=0):
+        x = np.asarray(x, float)
+        if channel != "vertical_right":
+            return np.zeros_like(x)
+        s = (x - self.x0) / self.w
+        g = self.a * np.exp(-s * s)
+        return (g, -2 * s * g / self.w, (4 * s * s - 2) * g / self.w ** 2)[order]
+
+
+def _free_growth(tau: float) -> float:
+    """Growth rate (1/s) of the 2D vehicle's gap envelope after a bump, from a moving run of
+    the simulation on a rigid track with the delay on all loops (fitted over the last 1.2 s)."""
+    p = default_params().with_overrides({"controller.loop_delay_s": tau})
+    sc = load_scenario(overrides={"scenario.model": "2d", "scenario.layout.rigid_track": True,
+                                  "scenario.layout.run_in_m": 150.0, "scenario.layout.run_out_m": 0.0,
+                                  "scenario.speed_kmh": 300.0})
+    r = Simulation(sc, p, profile=Bump()).run()
+    g, t = r["vehicle1.bogie1.sensor1.gap"], r.time
+    win = int(round(0.1 / H))
+    starts = np.arange(len(t) - 12 * win, len(t) - win + 1, win)
+    env = [np.abs(g[j:j + win]).max() for j in starts]
+    return float(np.polyfit(t[starts], np.log(env), 1)[0])
+
+
+@pytest.mark.slow
+def test_all_loop_delay_limit_of_the_2d_vehicle_in_the_simulation():
+    """The same delay on all 8 loops of the 2D vehicle: the linear analysis (Pade order 8,
+    analysis.delay) puts the limit at 2.867 ms (a pole pair crossing at 80.8 Hz); the
+    simulation's exact-delay run after a bump decays at 0.98 and grows at 1.02 times it
+    (measured -3.3 and +5.0 1/s)."""
+    from maglev_ctrl.analysis.delay import DelayedModel
+
+    m = build_vehicle(default_params(), "2d")
+
+    def abscissa(tau):
+        return np.linalg.eigvals(DelayedModel(m, tau, 8).linearize(1.0)[0]).real.max()
+
+    lo, hi = 1e-3, 5e-3
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if abscissa(mid) < 0 else (lo, mid)
+    limit = 0.5 * (lo + hi)
+    assert limit == pytest.approx(2.867e-3, rel=1e-3)
+    assert _free_growth(0.98 * limit) < 0 < _free_growth(1.02 * limit)
