@@ -118,7 +118,8 @@ def summarize(plan: "RunPlan", stats: dict, messages: list[str], n_done: int, in
     """The summary values of a run from the channel extremes (appends the validity
     messages); ``simulated_time_s`` is the time actually integrated (``n_done`` steps)."""
     sc, z_o = plan.sc, plan.p["vehicle.magnet.nominal_gap"]
-    S: dict = {"model": sc.model, "magnet_model": sc.magnet_model, "speed_kmh": sc.speed_kmh, "n_vehicles": sc.n_vehicles,
+    S: dict = {"model": sc.model, "magnet_model": sc.magnet_model, "speed_kmh": sc.speed_kmh,
+               "n_vehicles": sc.n_vehicles,
                "simulated_time_s": n_done * sc.dt_s, "dt_s": sc.dt_s}
     if interrupted:
         S["interrupted"] = True

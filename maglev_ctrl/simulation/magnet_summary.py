@@ -162,7 +162,8 @@ class MagnetTracker:
                 S.update(contact_first_time_s=t, contact_first_position_m=x,
                          contact_first_magnet_name=f"vehicle{i + 1}.{self.mags[k]}")
                 big = max(ev, key=lambda e: e[4])
-                S["contact_peak_force_N"], S["contact_peak_magnet_name"] = big[4], f"vehicle{big[2] + 1}.{self.mags[big[3]]}"
+                S["contact_peak_force_N"] = big[4]
+                S["contact_peak_magnet_name"] = f"vehicle{big[2] + 1}.{self.mags[big[3]]}"
             messages += [f"contact: vehicle {i + 1} {self.mags[k]} from t = {t:.4f} s at x = {x:.2f} m, peak contact "
                          f"force {f:.4g} N" for t, x, i, k, f in ev[:MAX_EVENT_MESSAGES]]
             if len(ev) > MAX_EVENT_MESSAGES:
