@@ -92,12 +92,17 @@ class VehicleFunction:
             return ca.mtimes(self.A, x) + ca.mtimes(self.B, u)
         return self.model.dynamics(x, u, self.gain)
 
-    def outputs(self, x, u, rows):
-        """The output rows ``rows`` (a list of indices) at ``x``, ``u``."""
+    def outputs(self, x, u, rows, offset=None):
+        """The output rows ``rows`` (a list of indices) at ``x``, ``u``, plus ``offset`` if
+        given (added first: ``(offset + C x) + D u``, the order of the operations of the
+        linear kernel before the nonlinear vehicle existed, so its results are the same
+        bit for bit)."""
         rows = [int(r) for r in rows]
         if self.linear:
-            return ca.mtimes(self.C[rows, :], x) + ca.mtimes(self.D[rows, :], u)
-        return self.model.outputs(x, u, self.gain)[rows]
+            Cx = ca.mtimes(self.C[rows, :], x)
+            return (Cx if offset is None else offset + Cx) + ca.mtimes(self.D[rows, :], u)
+        y = self.model.outputs(x, u, self.gain)[rows]
+        return y if offset is None else offset + y
 
 
 # --------------------------------------------------------------------------- delay line
@@ -304,7 +309,7 @@ class CoupledModel:
         if len(iface.in_mag_zd):
             g_disp[iface.in_mag_zd.tolist()] = self._magnet_rate(V, Xc, Xon, q, qd, prm)
         u = ui + g_disp
-        Fz = ca.DM(iface.magnet_weight) + vf.outputs(xv, u, iface.out_force_z)  # the weight rides on the girder
+        Fz = vf.outputs(xv, u, iface.out_force_z, ca.DM(iface.magnet_weight))  # the weight rides on the girder
         Q = ca.mtimes(load_z.T, Fz)
         if iface.lateral:
             Q = Q + ca.mtimes(load_y.T, vf.outputs(xv, u, iface.out_force_y))
