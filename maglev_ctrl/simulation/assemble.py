@@ -154,7 +154,9 @@ def summarize(plan: "RunPlan", stats: dict, messages: list[str], n_done: int, in
         messages.append(_extreme_message(gmin, "(contact)", S["gap_min_m"], stats[gmin][3], plan))
     if S["gap_max_m"] >= 2 * z_o:
         valid = False
-        messages.append(_extreme_message(gmax, "(twice the nominal gap: the linear EMS model no longer holds)",
+        why = "the linear EMS model no longer holds" if plan.model.magnet == "linear" else \
+            "see the contact events and the skid gap vehicle.limits.skid_gap"
+        messages.append(_extreme_message(gmax, f"(twice the nominal gap: {why})",
                                          S["gap_max_m"], stats[gmax][2], plan))
     S["physically_valid"] = valid
     return S
