@@ -1,7 +1,8 @@
 """Coupling of vehicles and modal girders: the CasADi right-hand side and integrators.
 
-The coupled system (Sec. 4.1) is linear and time-varying: each vehicle is the locked LTI
-model of :mod:`maglev_ctrl.vehicle`, each girder a set of mass-normalised modes, and the
+The coupled system (Sec. 4.1) is linear and time-varying with the linear magnet: each
+vehicle is the locked LTI model of :mod:`maglev_ctrl.vehicle` (or its nonlinear-magnet
+model, see below), each girder a set of mass-normalised modes, and the
 two meet at the magnets and sensors through the mode shapes at the moving positions
 ``x_p(t) = X_i + V t + offset_p``.
 

@@ -1,9 +1,5 @@
 """The fixed-step run loop: three phases on one time line.
 
-With a loop delay (:class:`~.kernel.DelayLine`) every vehicle state carries its delay
-buffer (``coupled.nx_ext`` values) through all phases, and every compiled call gets the
-delay line's per-step weights.
-
 1. a vehicle whose magnets and sensors are all on rigid ground runs alone, by the exact
    RK4 map of its LTI model in modal coordinates (:class:`~.kernel.GroundSolver`), or,
    for a nonlinear magnet or a loop delay, by the compiled vehicle-only RK4 step
@@ -13,6 +9,10 @@ delay line's per-step weights.
    steps, support crossings made step boundaries);
 3. between and after, the girder modes vibrate freely in closed form
    (:meth:`~maglev_ctrl.guideway.modal.ModalModel.free_vibration`, exact).
+
+With a loop delay (:class:`~.kernel.DelayLine`) every vehicle state carries its delay
+buffer (``coupled.nx_ext`` values) through all phases, and every compiled call gets the
+delay line's per-step weights.
 
 Interrupts: while the loop runs in the main thread, SIGINT only sets a flag that is
 checked between compiled calls, so CasADi is never interrupted inside a call; the loop
