@@ -495,7 +495,7 @@ def test_identical_plates_3d_equals_2d(p):
     for k in set(a.summary) & set(b.summary):
         x, y = a.summary[k], b.summary[k]
         if isinstance(x, float):
-            assert x == pytest.approx(y, rel=1e-10, abs=1e-30), k
+            assert x == pytest.approx(y, rel=1e-10, abs=1e-30, nan_ok=True), k  # NaN: not for this magnet model
 
 
 # ----------------------------------------------------------------------------- measured profiles
