@@ -45,7 +45,8 @@ def _run(overrides=None, params=None, profile=None):
 def test_nonlinear_and_linear_agree_to_second_order_in_the_amplitude():
     """On a rigid track (no static sag: the whole response is driven by the irregularity
     of amplitude eps) the nonlinear and linear gap histories differ by O(eps^2): halving
-    eps divides the largest difference by 3.5..4.5."""
+    eps divides the largest difference by 3.5..4.5 (measured 3.98 and 3.99; at 1x normal
+    grade the difference is 0.33 % of the 18 um peak gap)."""
     p = default_params()
     base = IrregularityProfile.synthesize(p, "normal", 1, "independent")
     over = {"scenario.layout.rigid_track": True, "scenario.layout.run_in_m": 60.0}
