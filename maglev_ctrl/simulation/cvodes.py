@@ -1,11 +1,24 @@
 """The adaptive reference path: the whole coupled system (every vehicle and every girder
-mode at once) integrated by CVODES through ``casadi.integrator`` on the output time grid.
+mode at once) integrated by CVODES through ``casadi.integrator``.
 
-It shares the right-hand side with the fast path (the same ``CoupledModel.rhs``) but
-nothing of its time stepping: no phases, no slots, no fixed step.  The irregularity
-inputs are sampled on the half-step grid and interpolated linearly in time (a casadi
-``interpolant``), so the two paths agree to the interpolation error of the inputs; with
-``irregularity.grade = "none"`` they see identical inputs.  Slow: meant for checks.
+It shares the right-hand side with the fixed-step path (``CoupledModel.rhs_on``, the
+``rhs`` with "on a span" decided at a given time) but nothing of its time stepping.
+What makes it affordable:
+
+* **Smooth inputs.** The irregularity enters as B-splines of the profile inside the
+  CasADi graph (:mod:`.smooth_inputs`): C^2 inputs, with the rate and acceleration
+  inputs the exact derivatives of the displacement input.
+* **Restarts at support crossings.** A magnet or sensor passing a span end makes the
+  right-hand side jump (the girder slope under it drops from ``phi'(0) q`` to 0).  The
+  time line is cut at every crossing (:meth:`~.timeline.Timeline.crossing_times`) and
+  every event-free piece is one integrator call over its own output grid, with "on a
+  span" decided at the piece's middle, so the right-hand side is smooth on the closed
+  piece and CVODES never steps across a jump.
+* **Options for the problem** (:func:`cvodes_options`): BDF up to order 5 with Newton
+  iterations on the exact Jacobian (CasADi's), a dense LU of it, ``reltol`` from
+  ``scenario.cvodes_rtol`` and ``abstol = reltol * 1e-4``.
+
+The result is assembled exactly as the fixed-step path's (:mod:`.assemble`).
 """
 
 from __future__ import annotations
@@ -20,13 +33,59 @@ import numpy as np
 from .assemble import Recorder, assemble_result
 from .kernel import coupled_model
 from .results import SimulationResult
+from .smooth_inputs import SplineRailInputs, spline_range
 
 log = logging.getLogger("maglev_ctrl.simulation")
 
 if TYPE_CHECKING:  # pragma: no cover
     from .simulate import Simulation
 
-__all__ = ["run_cvodes"]
+__all__ = ["run_cvodes", "cvodes_options", "restart_times"]
+
+MIN_PIECE_S = 1e-9  # crossings closer than this are one event (a piece that short holds no step)
+
+
+def cvodes_options(rtol: float) -> dict:
+    """The CVODES options of the reference path for a relative tolerance ``rtol``."""
+    return {"reltol": rtol, "abstol": rtol * 1e-4, "max_num_steps": 10 ** 7, "max_multistep_order": 5,
+            "linear_multistep_method": "bdf", "newton_scheme": "direct", "linear_solver": "csparse",
+            "always_recalculate_jacobian": False}
+
+
+def restart_times(crossings: np.ndarray, t_end: float) -> np.ndarray:
+    """The piece boundaries of [0, t_end]: 0, every crossing strictly inside (crossings
+    within :data:`MIN_PIECE_S` of each other or of an end merged), t_end."""
+    inner = np.sort(crossings[(crossings > MIN_PIECE_S) & (crossings < t_end - MIN_PIECE_S)])
+    keep = [0.0]
+    for t in inner:
+        if t - keep[-1] > MIN_PIECE_S:
+            keep.append(float(t))
+    keep.append(float(t_end))
+    return np.array(keep)
+
+
+def _rhs_with_jacobian(cm, P: np.ndarray) -> ca.Function:
+    """``f(X, t, t_on, U)``: the coupled right-hand side for the parameters ``P`` as one SX
+    function whose Jacobian is its symbolic (exact) Jacobian in the state.  The inputs
+    ``U`` do not depend on the state, so the blocks for ``t``, ``t_on`` and ``U`` are given
+    as structural zeros: only d f / d X is ever asked for (CVODES's Newton iteration)."""
+    X, t, t_on = ca.SX.sym("X", cm.n_state), ca.SX.sym("t"), ca.SX.sym("t_on")
+    U = ca.SX.sym("U", cm.nu * cm.n_vehicles)
+    f = cm.rhs_on(X, t, t_on, U, P)
+    out = ca.SX.sym("out", cm.n_state)
+    blocks = [ca.jacobian(f, X)] + [ca.SX(cm.n_state, v.numel()) for v in (t, t_on, U)]
+    jac = ca.Function("jac_coupled_rhs_state", [X, t, t_on, U, out], blocks, {"cse": True})
+    return ca.Function("coupled_rhs_state", [X, t, t_on, U], [f],
+                       {"cse": True, "custom_jacobian": jac, "jac_penalty": 0})
+
+
+def _dae(cm, inputs: SplineRailInputs, P: np.ndarray) -> ca.Function:
+    """The ODE in CasADi's integrator form: state X, time t, parameter t_on (the time at
+    which "on a span" is decided), inputs from the splines inside the graph."""
+    f = _rhs_with_jacobian(cm, P)
+    X, t, t_on, none = ca.MX.sym("X", cm.n_state), ca.MX.sym("t"), ca.MX.sym("t_on"), ca.MX(0, 1)
+    return ca.Function("coupled_dae", [t, X, none, t_on, none], [f(X, t, t_on, inputs.expressions(t)), none, none,
+                                                                  none], ca.dyn_in(), ca.dyn_out())
 
 
 def run_cvodes(sim: "Simulation") -> SimulationResult:
@@ -38,23 +97,27 @@ def run_cvodes(sim: "Simulation") -> SimulationResult:
     cm = coupled_model(sim.model, Nv, plan.modes, plan.p["guideway.torsion_coupling"], plan.kernel_outputs)
     nm = cm.nm
     P = cm.parameter_vector(sc.speed, plan.X0, plan.modal_parameters())
-    t_half = 0.5 * h * np.arange(2 * N + 1)
-    U_half = sim.inputs(t_half)  # (nu*Nv, 2N+1)
-    X = ca.MX.sym("X", cm.n_state)
-    t = ca.MX.sym("t")
-    if np.any(U_half):
-        Uf = ca.interpolant("irregularity", "linear", [t_half], U_half.ravel(order="F"))
-        U_t = Uf(t)
-    else:
-        U_t = ca.DM.zeros(U_half.shape[0], 1)
-    ode = cm.rhs(X, t, U_t, P)
-    grid = h * np.arange(N)  # the states at the start of every step (the grid includes t0: x0 itself)
-    opts = {"reltol": sc.cvodes_rtol, "abstol": sc.cvodes_rtol * 1e-4, "max_num_steps": 10 ** 7}
-    F = ca.integrator("coupled_cvodes", "cvodes", {"x": X, "t": t, "ode": ode}, 0.0, grid, opts)
+    grid = h * np.arange(N)  # the states at the start of every step
+    t_end = grid[-1]
+    inputs = SplineRailInputs(sim.profile, sim.iface, sim.model.n_inputs, plan.X0, sc.speed,
+                              spline_range(plan.X0, sim.iface.extent, sc.speed, t_end))
+    bounds = restart_times(plan.timeline.crossing_times(range(Nv)), t_end)
+    opts = cvodes_options(sc.cvodes_rtol)
+    dae = _dae(cm, inputs, P)
     t1 = _time.perf_counter()
-    log.info("CVODES reference run over %.3f s", N * h)
-    Xs = F(x0=np.zeros(cm.n_state))["xf"].full()  # (n_state, N)
-    Y, G = cm.record.map(N)(Xs, grid[None, :], U_half[:, 0:-1:2][:, :N], P)
+    log.info("CVODES reference run over %.3f s in %d pieces", t_end, len(bounds) - 1)
+    Xs = np.zeros((cm.n_state, N))
+    x = np.zeros(cm.n_state)
+    for ta, tb in zip(bounds[:-1], bounds[1:]):
+        k0 = int(np.floor(ta / h + 1e-9)) + 1  # first grid point after ta
+        k1 = int(np.floor(tb / h + 1e-9))  # last grid point at or before tb
+        out = np.append(grid[k0:k1 + 1], tb) if tb > grid[k1] + 1e-12 * h else grid[k0:k1 + 1]
+        F = ca.integrator("coupled_cvodes", "cvodes", dae, ta, out, opts)
+        xf = F(x0=x, p=0.5 * (ta + tb))["xf"].full()
+        Xs[:, k0:k1 + 1] = xf[:, :k1 + 1 - k0]
+        x = xf[:, -1]
+    Ugrid = inputs(grid)
+    Y, G = cm.record.map(N)(Xs, grid[None, :], Ugrid, P)
     Y, G = Y.full(), G.full()
     t2 = _time.perf_counter()
     rec = Recorder(plan, sim.girder.maps())

@@ -205,6 +205,10 @@ class CoupledModel:
 
     * ``rhs(X, t, U, P) -> Xdot`` the coupled ODE; ``U`` holds each vehicle's
       irregularity inputs (columns stacked), ``P`` the runtime parameters;
+    * ``rhs_on(X, t, t_on, U, P) -> Xdot`` the same right-hand side with "on a span"
+      decided at the time ``t_on`` (``rhs`` is ``rhs_on`` with ``t_on = t``): held fixed
+      over an interval between support crossings it makes the right-hand side smooth
+      there, up to and including the crossings at its ends;
     * ``record(X, t, U, P) -> (Y, G)`` the recorded vehicle outputs and ``[q; q'']``;
     * ``step(X, t, h, U0, Uh, U1, P) -> (Xn, Y, G)`` one RK4 step of length h (``U`` at t,
       t+h/2, t+h), recording at the start of the step (``G = [q; q'']``); a step with
@@ -430,8 +434,11 @@ class CoupledModel:
         # without a delay the loops are closed; with one, the undelayed loop (weight 1 on the
         # stage's own controller voltage): the same equilibrium, for the static state
         undelayed = [ca.DM.zeros(self.model.n_loops, Nv), ca.DM(np.eye(M + 2)[:, 0])] if M else []
-        on = self._rhs_on(X, t, t, U, P, *undelayed)
-        self.rhs = ca.Function("coupled_rhs", [X, t, U, P], [on[0] if M else on], ["X", "t", "U", "P"], ["Xdot"])
+        on = self._rhs_on(X, t, t_on, U, P, *undelayed)
+        self.rhs_on = ca.Function("coupled_rhs_on_undelayed", [X, t, t_on, U, P], [on[0] if M else on],
+                                  ["X", "t", "t_on", "U", "P"], ["Xdot"])
+        self.rhs = ca.Function("coupled_rhs", [X, t, U, P], [self.rhs_on(X, t, t, U, P)], ["X", "t", "U", "P"],
+                               ["Xdot"])
         self.record = ca.Function("coupled_record", [X, t, U, P], self._rec_on(X, t, t, U, P, *undelayed),
                                   ["X", "t", "U", "P"], ["Y", "G"])
         if M:
