@@ -64,28 +64,28 @@ def restart_times(crossings: np.ndarray, t_end: float) -> np.ndarray:
     return np.array(keep)
 
 
-def _rhs_with_jacobian(cm, P: np.ndarray) -> ca.Function:
-    """``f(X, t, t_on, U)``: the coupled right-hand side for the parameters ``P`` as one SX
-    function whose Jacobian is its symbolic (exact) Jacobian in the state.  The inputs
-    ``U`` do not depend on the state, so the blocks for ``t``, ``t_on`` and ``U`` are given
-    as structural zeros: only d f / d X is ever asked for (CVODES's Newton iteration)."""
-    X, t, t_on = ca.SX.sym("X", cm.n_state), ca.SX.sym("t"), ca.SX.sym("t_on")
-    U = ca.SX.sym("U", cm.nu * cm.n_vehicles)
-    f = cm.rhs_on(X, t, t_on, U, P)
-    out = ca.SX.sym("out", cm.n_state)
-    blocks = [ca.jacobian(f, X)] + [ca.SX(cm.n_state, v.numel()) for v in (t, t_on, U)]
-    jac = ca.Function("jac_coupled_rhs_state", [X, t, t_on, U, out], blocks, {"cse": True})
-    return ca.Function("coupled_rhs_state", [X, t, t_on, U], [f],
-                       {"cse": True, "custom_jacobian": jac, "jac_penalty": 0})
-
-
 def _dae(cm, inputs: SplineRailInputs, P: np.ndarray) -> ca.Function:
     """The ODE in CasADi's integrator form: state X, time t, parameter t_on (the time at
-    which "on a span" is decided), inputs from the splines inside the graph."""
-    f = _rhs_with_jacobian(cm, P)
-    X, t, t_on, none = ca.MX.sym("X", cm.n_state), ca.MX.sym("t"), ca.MX.sym("t_on"), ca.MX(0, 1)
-    return ca.Function("coupled_dae", [t, X, none, t_on, none], [f(X, t, t_on, inputs.expressions(t)), none, none,
-                                                                  none], ca.dyn_in(), ca.dyn_out())
+    which "on a span" is decided), the inputs from the splines inside the graph.
+
+    The right-hand side for the parameters ``P`` is one SX function of (X, t, t_on) (the
+    spline look-ups are its only call nodes) whose Jacobian is given as its exact
+    symbolic Jacobian in the state, built with the inputs held as free symbols and then
+    fed the spline inputs (the inputs do not depend on the state).  The blocks for t and
+    t_on are structural zeros: CVODES's Newton iteration asks for d f / d X only."""
+    X, t, t_on = ca.SX.sym("X", cm.n_state), ca.SX.sym("t"), ca.SX.sym("t_on")
+    U_free = ca.SX.sym("U", cm.nu * cm.n_vehicles)
+    U = inputs.expressions(t)
+    f_free = cm.rhs_on(X, t, t_on, U_free, P)
+    J_free = ca.Function("J", [X, t, t_on, U_free], [ca.jacobian(f_free, X)])
+    f = ca.Function("f", [X, t, t_on, U_free], [f_free])(X, t, t_on, U)
+    out = ca.SX.sym("out", cm.n_state)
+    jac = ca.Function("jac_coupled_rhs_state", [X, t, t_on, out],
+                      [J_free(X, t, t_on, U), ca.SX(cm.n_state, 1), ca.SX(cm.n_state, 1)], {"cse": True})
+    rhs = ca.Function("coupled_rhs_state", [X, t, t_on], [f], {"cse": True, "custom_jacobian": jac, "jac_penalty": 0})
+    Xm, tm, t_onm, none = ca.MX.sym("X", cm.n_state), ca.MX.sym("t"), ca.MX.sym("t_on"), ca.MX(0, 1)
+    return ca.Function("coupled_dae", [tm, Xm, none, t_onm, none], [rhs(Xm, tm, t_onm), none, none, none],
+                       ca.dyn_in(), ca.dyn_out())
 
 
 def run_cvodes(sim: "Simulation") -> SimulationResult:
