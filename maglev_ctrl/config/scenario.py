@@ -36,8 +36,9 @@ SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
     "vehicle_spacing_m": ("float", "positive", "distance d_v between the centres of consecutive vehicles, m"),
     "dt_s": ("float", "positive", "time step of the fixed-step integrator (RK4), s"),
     "integrator": ("str:rk4|cvodes", "", "'rk4': compiled fixed-step path (default); 'cvodes': adaptive "
-                   "reference path (slow, for checks)"),
-    "cvodes_rtol": ("float", "positive", "relative tolerance of the CVODES reference path"),
+                   "reference path (CVODES, smooth spline inputs; a few times slower)"),
+    "cvodes_rtol": ("float", "positive", "relative tolerance of the CVODES reference path (absolute: 1e-4 times "
+                    "it); 1e-6 and 1e-8 agree to 1e-5 of every peak on the base case"),
     "extra_time_s": ("float", "nonnegative", "time simulated after the first vehicle's first sensor reaches the "
                      "end of the layout (the train's own length is added automatically)"),
     # ---- magnet model of the time simulation
@@ -101,7 +102,7 @@ class Scenario:
     vehicle_spacing_m: float = 12.1
     dt_s: float = 0.0005
     integrator: str = "rk4"
-    cvodes_rtol: float = 1e-8
+    cvodes_rtol: float = 1e-6
     extra_time_s: float = 0.0
     magnet_model: str = "linear"
     park_position_m: float = 12.5

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import logging
 import time as _time
-from typing import TYPE_CHECKING
+import weakref
+from typing import TYPE_CHECKING, Callable
 
 import casadi as ca
 import numpy as np
@@ -64,65 +65,93 @@ def restart_times(crossings: np.ndarray, t_end: float) -> np.ndarray:
     return np.array(keep)
 
 
+_STATE_JACOBIANS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
+def _state_functions(cm) -> tuple[ca.Function, ca.Function]:
+    """``f(X, t, t_on, U, P)`` and its exact Jacobian in the state ``J(X, t, t_on, U, P)``
+    (SX, common subexpressions eliminated), built once per coupled model and process:
+    the symbolic Jacobian is the expensive part (seconds), everything run-specific
+    (parameters, inputs) is an argument."""
+    got = _STATE_JACOBIANS.get(cm)
+    if got is None:
+        X, t, t_on = ca.SX.sym("X", cm.n_state), ca.SX.sym("t"), ca.SX.sym("t_on")
+        U, P = ca.SX.sym("U", cm.nu * cm.n_vehicles), ca.SX.sym("P", cm.n_p)
+        f = cm.rhs_on(X, t, t_on, U, P)
+        names = ["X", "t", "t_on", "U", "P"]
+        got = (ca.Function("coupled_rhs_sx", [X, t, t_on, U, P], [f], names, ["Xdot"], {"cse": True}),
+               ca.Function("coupled_rhs_state_jacobian", [X, t, t_on, U, P], [ca.jacobian(f, X)], names, ["J"],
+                           {"cse": True}))
+        _STATE_JACOBIANS[cm] = got
+    return got
+
+
 def _dae(cm, inputs: SplineRailInputs, P: np.ndarray) -> ca.Function:
     """The ODE in CasADi's integrator form: state X, time t, parameter t_on (the time at
     which "on a span" is decided), the inputs from the splines inside the graph.
 
     The right-hand side for the parameters ``P`` is one SX function of (X, t, t_on) (the
     spline look-ups are its only call nodes) whose Jacobian is given as its exact
-    symbolic Jacobian in the state, built with the inputs held as free symbols and then
-    fed the spline inputs (the inputs do not depend on the state).  The blocks for t and
-    t_on are structural zeros: CVODES's Newton iteration asks for d f / d X only."""
+    symbolic Jacobian in the state (:func:`_state_functions`, fed the same spline
+    inputs: they do not depend on the state).  The blocks for t and t_on are structural
+    zeros: CVODES's Newton iteration asks for d f / d X only."""
+    f, J = _state_functions(cm)
     X, t, t_on = ca.SX.sym("X", cm.n_state), ca.SX.sym("t"), ca.SX.sym("t_on")
-    U_free = ca.SX.sym("U", cm.nu * cm.n_vehicles)
     U = inputs.expressions(t)
-    f_free = cm.rhs_on(X, t, t_on, U_free, P)
-    J_free = ca.Function("J", [X, t, t_on, U_free], [ca.jacobian(f_free, X)])
-    f = ca.Function("f", [X, t, t_on, U_free], [f_free])(X, t, t_on, U)
     out = ca.SX.sym("out", cm.n_state)
-    jac = ca.Function("jac_coupled_rhs_state", [X, t, t_on, out],
-                      [J_free(X, t, t_on, U), ca.SX(cm.n_state, 1), ca.SX(cm.n_state, 1)], {"cse": True})
-    rhs = ca.Function("coupled_rhs_state", [X, t, t_on], [f], {"cse": True, "custom_jacobian": jac, "jac_penalty": 0})
+    zero = ca.SX(cm.n_state, 1)
+    jac = ca.Function("jac_coupled_rhs_state", [X, t, t_on, out], [J(X, t, t_on, U, P), zero, zero])
+    rhs = ca.Function("coupled_rhs_state", [X, t, t_on], [f(X, t, t_on, U, P)],
+                      {"custom_jacobian": jac, "jac_penalty": 0})
     Xm, tm, t_onm, none = ca.MX.sym("X", cm.n_state), ca.MX.sym("t"), ca.MX.sym("t_on"), ca.MX(0, 1)
     return ca.Function("coupled_dae", [tm, Xm, none, t_onm, none], [rhs(Xm, tm, t_onm), none, none, none],
                        ca.dyn_in(), ca.dyn_out())
 
 
-def run_cvodes(sim: "Simulation") -> SimulationResult:
-    """Integrate a prepared :class:`~.simulate.Simulation` with CVODES (all vehicles and
-    modes at once) and assemble the result as the fixed-step path does."""
-    plan, sc = sim.plan, sim.sc
-    h, N, Nv = sc.dt_s, plan.n_steps, sc.n_vehicles
-    t0 = _time.perf_counter()
-    cm = coupled_model(sim.model, Nv, plan.modes, plan.p["guideway.torsion_coupling"], plan.kernel_outputs)
-    nm = cm.nm
-    P = cm.parameter_vector(sc.speed, plan.X0, plan.modal_parameters())
-    grid = h * np.arange(N)  # the states at the start of every step
-    t_end = grid[-1]
-    inputs = SplineRailInputs(sim.profile, sim.iface, sim.model.n_inputs, plan.X0, sc.speed,
-                              spline_range(plan.X0, sim.iface.extent, sc.speed, t_end))
-    bounds = restart_times(plan.timeline.crossing_times(range(Nv)), t_end)
-    opts = cvodes_options(sc.cvodes_rtol)
-    dae = _dae(cm, inputs, P)
-    t1 = _time.perf_counter()
-    log.info("CVODES reference run over %.3f s in %d pieces", t_end, len(bounds) - 1)
-    Xs = np.zeros((cm.n_state, N))
-    x = np.zeros(cm.n_state)
+def _integrate(dae: ca.Function, x: np.ndarray, bounds: np.ndarray, grid: np.ndarray, h: float, opts: dict,
+               on_progress: Callable[[float], None] | None) -> np.ndarray:
+    """The states on ``grid`` (n_state x len(grid)), one integrator call per piece between
+    consecutive ``bounds``, each with its own output grid ending at the piece's end."""
+    Xs = np.zeros((len(x), len(grid)))
+    Xs[:, 0] = x
     for ta, tb in zip(bounds[:-1], bounds[1:]):
         k0 = int(np.floor(ta / h + 1e-9)) + 1  # first grid point after ta
         k1 = int(np.floor(tb / h + 1e-9))  # last grid point at or before tb
-        out = np.append(grid[k0:k1 + 1], tb) if tb > grid[k1] + 1e-12 * h else grid[k0:k1 + 1]
+        out = grid[k0:k1 + 1]
+        if k1 < k0 or tb > grid[k1] + 1e-12 * h:
+            out = np.append(out, tb)
         F = ca.integrator("coupled_cvodes", "cvodes", dae, ta, out, opts)
         xf = F(x0=x, p=0.5 * (ta + tb))["xf"].full()
         Xs[:, k0:k1 + 1] = xf[:, :k1 + 1 - k0]
         x = xf[:, -1]
-    Ugrid = inputs(grid)
-    Y, G = cm.record.map(N)(Xs, grid[None, :], Ugrid, P)
-    Y, G = Y.full(), G.full()
+        if on_progress:
+            on_progress(min(1.0, tb / bounds[-1]))
+    return Xs
+
+
+def run_cvodes(sim: "Simulation", on_progress: Callable[[float], None] | None = None) -> SimulationResult:
+    """Integrate a prepared :class:`~.simulate.Simulation` with CVODES (all vehicles and
+    modes at once) and assemble the result as the fixed-step path does;
+    ``on_progress(fraction)`` is called after every piece."""
+    plan, sc = sim.plan, sim.sc
+    h, N, Nv = sc.dt_s, plan.n_steps, sc.n_vehicles
+    t0 = _time.perf_counter()
+    cm = coupled_model(sim.model, Nv, plan.modes, plan.p["guideway.torsion_coupling"], plan.kernel_outputs)
+    P = cm.parameter_vector(sc.speed, plan.X0, plan.modal_parameters())
+    grid = h * np.arange(N)  # the states at the start of every step
+    inputs = SplineRailInputs(sim.profile, sim.iface, sim.model.n_inputs, plan.X0, sc.speed,
+                              spline_range(plan.X0, sim.iface.extent, sc.speed, grid[-1]))
+    bounds = restart_times(plan.timeline.crossing_times(range(Nv)), grid[-1])
+    dae = _dae(cm, inputs, P)
+    t1 = _time.perf_counter()
+    log.info("CVODES reference run over %.3f s in %d pieces", grid[-1], len(bounds) - 1)
+    # every run starts at the levitated static state (parked runs take the fixed-step path, plan.check_run)
+    Xs = _integrate(dae, np.zeros(cm.n_state), bounds, grid, h, cvodes_options(sc.cvodes_rtol), on_progress)
+    Y, G = (v.full() for v in cm.record.map(N)(Xs, grid[None, :], inputs(grid), P))
     t2 = _time.perf_counter()
     rec = Recorder(plan, sim.girder.maps())
-    n_rec = cm.n_rec  # the recorded outputs and those the magnet summaries read
+    n_rec = cm.n_rec  # the recorded outputs, then the tracked ones (Recorder keeps what it needs)
     for i in range(Nv):
         rec.store_vehicle(i, 0, Y[i * n_rec:(i + 1) * n_rec])
-    rec.store_girder(0, G[:nm], G[nm:])
+    rec.store_girder(0, G[:cm.nm], G[cm.nm:])
     return assemble_result(plan, rec, sim.girder, N, True, [], {"build_s": t1 - t0, "run_s": t2 - t1})
