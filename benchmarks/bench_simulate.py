@@ -9,8 +9,9 @@ Cases (3D vehicle, Table 1-5 parameters):
    7200 steps of 0.5 ms): compiled fast path, first run (includes building and compiling
    when the code is not in the cache) and cached runs;
 2. the same steps through CasADi's virtual machine (no compiled code): ratio VM / compiled;
-3. a short span crossing (10 m + 25 m + 5 m) by the CVODES reference path against the
-   compiled fast path: ratio CVODES / fast;
+3. the base case by the CVODES reference path (spline inputs, restarts at the support
+   crossings, rtol 1e-6): the first run in the process (which builds the symbolic
+   Jacobian) and a second one, against the compiled fast path: ratio CVODES / fast;
 4. ten vehicles (d_v = 12.1 m) at 230 km/h over one 25 m span: wall time against the
    simulated time (real-time factor, target > 1) and peak memory of the result;
 5. the base case with the nonlinear magnet (scenario.magnet_model, target <= 2x the linear
@@ -69,11 +70,11 @@ def main() -> int:
     print(f"{'base case, CasADi virtual machine':<52} {t_vm:9.3f} {t_vm / t_fast:9.2f}")
 
     if not a.quick:
-        short = load_scenario(overrides={"scenario.layout.run_in_m": 10.0, "scenario.layout.run_out_m": 5.0})
-        t_s, _ = timed(lambda: Simulation(short), rep)
-        t_cv, _ = timed(lambda: Simulation(short.replace(integrator="cvodes")), 1)
-        print(f"{'span crossing (40 m), compiled fast path':<52} {t_s:9.3f} {1.0:9.2f}")
-        print(f"{'span crossing (40 m), CVODES reference (rtol 1e-8)':<52} {t_cv:9.3f} {t_cv / t_s:9.2f}")
+        cv = base.replace(integrator="cvodes", cvodes_rtol=1e-6)
+        t_cv1, _ = timed(lambda: Simulation(cv), 1)
+        t_cv, _ = timed(lambda: Simulation(cv), 1)
+        print(f"{'base case, CVODES reference (rtol 1e-6), first run':<52} {t_cv1:9.3f} {t_cv1 / t_fast:9.2f}")
+        print(f"{'base case, CVODES reference (rtol 1e-6), second run':<52} {t_cv:9.3f} {t_cv / t_fast:9.2f}")
 
     train = load_scenario(overrides={"scenario.n_vehicles": 10, "scenario.speed_kmh": 230.0,
                                      "scenario.layout.run_in_m": 50.0, "scenario.layout.run_out_m": 25.0,

@@ -1,0 +1,75 @@
+"""The adaptive CVODES path (smooth spline inputs, restarts at support crossings) against
+the compiled fixed-step RK4 path."""
+
+import numpy as np
+import pytest
+
+from maglev_ctrl.config.scenario import load_scenario
+from maglev_ctrl.simulation.cvodes import MIN_PIECE_S, cvodes_options, restart_times
+from maglev_ctrl.simulation.simulate import Simulation, run
+
+#: the main channels of the base case: girder midspan, one gap sensor and loop, the cabin
+MAIN = ("span1.mid.deflection", "span1.mid.acceleration", "span1.mid.bending_moment", "span1.mid.lateral",
+        "vehicle1.bogie1.sensor1.gap", "vehicle1.bogie1.loop1.current", "vehicle1.cabin.acc_z",
+        "vehicle1.cabin.acc_y")
+PEAKS = ("girder_midspan_deflection_max_m", "girder_midspan_moment_max_Nm", "girder_midspan_acceleration_max_ms2",
+         "girder_midspan_lateral_max_m", "gap_deviation_max_m", "current_deviation_max_A",
+         "cabin_acceleration_max_ms2", "cabin_lateral_acceleration_max_ms2")
+
+
+def test_restart_times_cut_at_every_crossing_inside_the_run():
+    """The pieces run from 0 to the end through every crossing strictly inside; crossings
+    closer than MIN_PIECE_S to each other or to an end make no extra piece."""
+    c = np.array([-0.1, 0.0, 0.2, 0.2 + MIN_PIECE_S / 4, 0.35, 1.0 - MIN_PIECE_S / 2, 1.0, 1.3])
+    b = restart_times(c, 1.0)
+    np.testing.assert_array_equal(b, [0.0, 0.2, 0.35, 1.0])
+    np.testing.assert_array_equal(restart_times(np.zeros(0), 2.0), [0.0, 2.0])
+
+
+def test_options_are_those_stated():
+    """BDF up to order 5, Newton on the exact Jacobian (sparse direct LU), abstol 1e-4 rtol."""
+    o = cvodes_options(1e-6)
+    assert o["reltol"] == 1e-6 and o["abstol"] == pytest.approx(1e-10)
+    assert o["linear_multistep_method"] == "bdf" and o["max_multistep_order"] == 5
+    assert o["newton_scheme"] == "direct"
+
+
+@pytest.fixture(scope="module")
+def base_pair():
+    sc = load_scenario()
+    return run(sc), run(sc.replace(integrator="cvodes", cvodes_rtol=1e-6))
+
+
+@pytest.mark.slow
+@pytest.mark.cvodes
+def test_cvodes_matches_rk4_on_the_base_case(base_pair):
+    """Base case (3D, 300 km/h, one vehicle, one 25 m span, linear magnet): the peaks and
+    the RMS of the main channels agree within 0.5 %; the displacement-like histories
+    within 0.1 % of their peak."""
+    a, b = base_pair
+    assert a.complete and b.complete and len(a.time) == len(b.time)
+    for key in PEAKS:
+        assert a.summary[key] == pytest.approx(b.summary[key], rel=0.005), key
+    for ch in MAIN:
+        ra, rb = np.sqrt(np.mean(a[ch] ** 2)), np.sqrt(np.mean(b[ch] ** 2))
+        assert ra == pytest.approx(rb, rel=0.005), ch
+    for ch in ("span1.mid.deflection", "span1.mid.bending_moment", "vehicle1.bogie1.sensor1.gap",
+               "vehicle1.cabin.acc_z"):
+        assert np.abs(a[ch] - b[ch]).max() < 1e-3 * np.abs(b[ch]).max(), ch
+
+
+@pytest.mark.slow
+@pytest.mark.cvodes
+def test_rk4_converges_to_cvodes_at_fourth_order(short):
+    """The largest history difference of the fixed-step path (the midspan acceleration
+    while the magnets enter the span) is RK4's own error: against the CVODES run it
+    falls at least 8-fold per halving of dt (2D model, short scenario)."""
+    sc = short.scenario(model="2d", **{"output.vehicle_channels": ["gaps"]})
+    ref = Simulation(sc.replace(integrator="cvodes", cvodes_rtol=1e-8)).run()
+    ch = "span1.mid.acceleration"
+    errs = []
+    for k, dt in enumerate((0.0005, 0.00025, 0.000125)):
+        r = run(sc.replace(dt_s=dt))[ch][::2 ** k][:len(ref[ch])]
+        errs.append(np.abs(r - ref[ch][:len(r)]).max() / np.abs(ref[ch]).max())
+    assert errs[0] > 1e-3, errs  # there is an RK4 error to see at 0.5 ms
+    assert errs[0] / errs[1] > 8 and errs[1] / errs[2] > 8, errs
