@@ -34,19 +34,16 @@ def test_options_are_those_stated():
     assert o["newton_scheme"] == "direct"
 
 
-@pytest.fixture(scope="module")
-def base_pair():
-    sc = load_scenario()
-    return run(sc), run(sc.replace(integrator="cvodes", cvodes_rtol=1e-6))
-
-
 @pytest.mark.slow
 @pytest.mark.cvodes
-def test_cvodes_matches_rk4_on_the_base_case(base_pair):
-    """Base case (3D, 300 km/h, one vehicle, one 25 m span, linear magnet): the peaks and
-    the RMS of the main channels agree within 0.5 %; the displacement-like histories
-    within 0.1 % of their peak."""
-    a, b = base_pair
+@pytest.mark.parametrize("magnet", ["linear", "nonlinear"])
+def test_cvodes_matches_rk4_on_the_base_case(magnet):
+    """Base case (3D, 300 km/h, one vehicle, one 25 m span), with the linear and with the
+    nonlinear magnet (the CVODES path integrates the same ``CoupledModel.rhs_on``): the
+    peaks and the RMS of the main channels agree within 0.5 %; the displacement-like
+    histories within 0.1 % of their peak."""
+    sc = load_scenario(overrides={"scenario.magnet_model": magnet})
+    a, b = run(sc), run(sc.replace(integrator="cvodes", cvodes_rtol=1e-6))
     assert a.complete and b.complete and len(a.time) == len(b.time)
     for key in PEAKS:
         assert a.summary[key] == pytest.approx(b.summary[key], rel=0.005), key

@@ -114,6 +114,7 @@ def _integrate(dae: ca.Function, x: np.ndarray, bounds: np.ndarray, grid: np.nda
     consecutive ``bounds``, each with its own output grid ending at the piece's end."""
     Xs = np.zeros((len(x), len(grid)))
     Xs[:, 0] = x
+    counts = dict.fromkeys(("nsteps", "nfevals", "n_call_jacF", "netfails"), 0)
     for ta, tb in zip(bounds[:-1], bounds[1:]):
         k0 = int(np.floor(ta / h + 1e-9)) + 1  # first grid point after ta
         k1 = int(np.floor(tb / h + 1e-9))  # last grid point at or before tb
@@ -124,8 +125,13 @@ def _integrate(dae: ca.Function, x: np.ndarray, bounds: np.ndarray, grid: np.nda
         xf = F(x0=x, p=0.5 * (ta + tb))["xf"].full()
         Xs[:, k0:k1 + 1] = xf[:, :k1 + 1 - k0]
         x = xf[:, -1]
+        stats = F.stats()
+        for key in counts:
+            counts[key] += int(stats.get(key, 0))
         if on_progress:
             on_progress(min(1.0, tb / bounds[-1]))
+    log.info("CVODES: %d pieces, %d steps, %d right-hand sides, %d Jacobians, %d error-test failures",
+             len(bounds) - 1, *counts.values())
     return Xs
 
 
