@@ -15,8 +15,10 @@ What makes it affordable:
   span" decided at the piece's middle, so the right-hand side is smooth on the closed
   piece and CVODES never steps across a jump.
 * **Options for the problem** (:func:`cvodes_options`): BDF up to order 5 with Newton
-  iterations on the exact Jacobian (CasADi's), a dense LU of it, ``reltol`` from
-  ``scenario.cvodes_rtol`` and ``abstol = reltol * 1e-4``.
+  iterations on the exact Jacobian in the state (symbolic, :func:`_state_functions`),
+  evaluated and factorised by a sparse LU (CSparse) at CVODES's linear-solver setups
+  (about one per 12 steps) and reused in between; ``reltol`` from
+  ``scenario.cvodes_rtol``, ``abstol = reltol * 1e-4``, no step-size limits.
 
 The result is assembled exactly as the fixed-step path's (:mod:`.assemble`).
 """
