@@ -70,3 +70,34 @@ def test_rk4_converges_to_cvodes_at_fourth_order(short):
         errs.append(np.abs(r - ref[ch][:len(r)]).max() / np.abs(ref[ch]).max())
     assert errs[0] > 1e-3, errs  # there is an RK4 error to see at 0.5 ms
     assert errs[0] / errs[1] > 8 and errs[1] / errs[2] > 8, errs
+
+
+@pytest.mark.slow
+@pytest.mark.cvodes
+def test_the_jacobian_cvodes_gets_is_the_exact_one(short):
+    """The Jacobian CasADi hands CVODES (the custom state Jacobian of the SX right-hand
+    side, fed the spline inputs) equals central differences of the right-hand side itself
+    (nonlinear magnet: the Jacobian depends on the state and the inputs), to 1e-6 of its
+    largest entry, on the span with the irregularity on."""
+    from maglev_ctrl.simulation import cvodes
+    from maglev_ctrl.simulation.kernel import coupled_model
+    from maglev_ctrl.simulation.smooth_inputs import SplineRailInputs, spline_range
+
+    sim = Simulation(short.scenario(magnet_model="nonlinear"))
+    plan = sim.plan
+    cm = coupled_model(sim.model, 1, plan.modes, plan.p["guideway.torsion_coupling"], plan.kernel_outputs)
+    P = cm.parameter_vector(sim.sc.speed, plan.X0, plan.modal_parameters())
+    inputs = SplineRailInputs(sim.profile, sim.iface, sim.model.n_inputs, plan.X0, sim.sc.speed,
+                              spline_range(plan.X0, sim.iface.extent, sim.sc.speed, 0.5))
+    dae = cvodes._dae(cm, inputs, P)
+    jac = dae.factory("jacF", ["t", "x", "p", "u"], ["jac:ode:x"])
+    ode = dae.factory("odeF", ["t", "x", "p", "u"], ["ode"])
+    rng = np.random.default_rng(3)
+    t = 0.3  # the vehicle on the span
+    x = 1e-3 * rng.standard_normal(cm.n_state)
+    J = np.asarray(jac(t, x, t, [])).reshape(cm.n_state, cm.n_state)
+    eps = 1e-7
+    D = np.column_stack([(np.asarray(ode(t, x + eps * e, t, [])) - np.asarray(ode(t, x - eps * e, t, []))).ravel()
+                         / (2 * eps) for e in np.eye(cm.n_state)])
+    assert np.abs(J).max() > 0
+    np.testing.assert_allclose(J, D, atol=1e-6 * np.abs(J).max())
