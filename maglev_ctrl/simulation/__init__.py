@@ -4,7 +4,8 @@
 (:mod:`.girder_output`), the CasADi kernel and the ground map (:mod:`.kernel`) compiled
 through a verified cache (:mod:`.codegen`), the fixed-step run loop (:mod:`.run_loop`),
 parked runs (:mod:`.standstill`), the result assembler (:mod:`.assemble`), the run
-(:mod:`.simulate`), the adaptive CVODES reference path (:mod:`.cvodes`), results
+(:mod:`.simulate`), the adaptive CVODES reference path (:mod:`.cvodes`) with its smooth
+spline irregularity inputs (:mod:`.smooth_inputs`), results
 (:mod:`.results`), the registry of channels and summaries with their units
 (:mod:`.channels`), result files (:mod:`.output`, written atomically by :mod:`.atomic`)
 and speed sweeps (:mod:`.sweep`)."""
