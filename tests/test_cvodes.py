@@ -101,3 +101,25 @@ def test_the_jacobian_cvodes_gets_is_the_exact_one(short):
                          / (2 * eps) for e in np.eye(cm.n_state)])
     assert np.abs(J).max() > 0
     np.testing.assert_allclose(J, D, atol=1e-6 * np.abs(J).max())
+
+
+@pytest.mark.cvodes
+def test_interrupted_cvodes_run_keeps_the_finished_pieces(short):
+    """A KeyboardInterrupt from the progress callback (as Ctrl-C from the command line)
+    stops the CVODES run after the current piece: the result holds the grid points of
+    the finished pieces, marked incomplete, and they equal those of the full run."""
+    sc = short.scenario(model="2d", **{"output.vehicle_channels": ["gaps"]}).replace(integrator="cvodes")
+    seen = []
+
+    def stop(frac):
+        seen.append(frac)
+        raise KeyboardInterrupt
+
+    part = Simulation(sc).run(on_progress=stop)
+    full = Simulation(sc).run()
+    assert len(seen) == 1 and 0 < seen[0] < 1
+    assert not part.complete and part.summary.get("interrupted") is True
+    n = len(part.time)
+    assert 10 < n < len(full.time)
+    ch = "vehicle1.bogie1.sensor1.gap"
+    np.testing.assert_array_equal(part[ch], full[ch][:n])

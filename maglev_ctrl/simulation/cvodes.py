@@ -36,6 +36,7 @@ import numpy as np
 from .assemble import Recorder, assemble_result
 from .kernel import coupled_model
 from .results import SimulationResult
+from .run_loop import sigint_deferred
 from .smooth_inputs import SplineRailInputs, spline_range
 
 log = logging.getLogger("maglev_ctrl.simulation")
@@ -111,13 +112,18 @@ def _dae(cm, inputs: SplineRailInputs, P: np.ndarray) -> ca.Function:
 
 
 def _integrate(dae: ca.Function, x: np.ndarray, bounds: np.ndarray, grid: np.ndarray, h: float, opts: dict,
-               on_progress: Callable[[float], None] | None) -> np.ndarray:
-    """The states on ``grid`` (n_state x len(grid)), one integrator call per piece between
-    consecutive ``bounds``, each with its own output grid ending at the piece's end."""
+               on_progress: Callable[[float], None] | None, flag: list[bool]) -> tuple[np.ndarray, int]:
+    """The states on ``grid`` (n_state x len(grid)) and the number of grid points done,
+    one integrator call per piece between consecutive ``bounds``, each with its own output
+    grid ending at the piece's end.  ``flag[0]`` set (SIGINT) or a ``KeyboardInterrupt``
+    from ``on_progress`` stops it after the current piece."""
     Xs = np.zeros((len(x), len(grid)))
     Xs[:, 0] = x
+    n_done = 1
     counts = dict.fromkeys(("nsteps", "nfevals", "n_call_jacF", "netfails"), 0)
     for ta, tb in zip(bounds[:-1], bounds[1:]):
+        if flag[0]:
+            break
         k0 = int(np.floor(ta / h + 1e-9)) + 1  # first grid point after ta
         k1 = int(np.floor(tb / h + 1e-9))  # last grid point at or before tb
         out = grid[k0:k1 + 1]
@@ -126,21 +132,27 @@ def _integrate(dae: ca.Function, x: np.ndarray, bounds: np.ndarray, grid: np.nda
         F = ca.integrator("coupled_cvodes", "cvodes", dae, ta, out, opts)
         xf = F(x0=x, p=0.5 * (ta + tb))["xf"].full()
         Xs[:, k0:k1 + 1] = xf[:, :k1 + 1 - k0]
-        x = xf[:, -1]
+        x, n_done = xf[:, -1], max(n_done, k1 + 1)
         stats = F.stats()
         for key in counts:
             counts[key] += int(stats.get(key, 0))
-        if on_progress:
-            on_progress(min(1.0, tb / bounds[-1]))
+        try:
+            if on_progress:
+                on_progress(min(1.0, tb / bounds[-1]))
+        except KeyboardInterrupt:
+            flag[0] = True
     log.info("CVODES: %d pieces, %d steps, %d right-hand sides, %d Jacobians, %d error-test failures",
              len(bounds) - 1, *counts.values())
-    return Xs
+    return Xs, n_done
 
 
-def run_cvodes(sim: "Simulation", on_progress: Callable[[float], None] | None = None) -> SimulationResult:
+def run_cvodes(sim: "Simulation", on_progress: Callable[[float], None] | None = None,
+               interrupted_message: str = "interrupted") -> SimulationResult:
     """Integrate a prepared :class:`~.simulate.Simulation` with CVODES (all vehicles and
     modes at once) and assemble the result as the fixed-step path does;
-    ``on_progress(fraction)`` is called after every piece."""
+    ``on_progress(fraction)`` is called after every piece.  SIGINT (or a
+    ``KeyboardInterrupt`` from ``on_progress``) stops the run after the current piece:
+    the result holds the finished part (``complete=False``, ``interrupted_message``)."""
     plan, sc = sim.plan, sim.sc
     h, N, Nv = sc.dt_s, plan.n_steps, sc.n_vehicles
     t0 = _time.perf_counter()
@@ -154,12 +166,16 @@ def run_cvodes(sim: "Simulation", on_progress: Callable[[float], None] | None = 
     t1 = _time.perf_counter()
     log.info("CVODES reference run over %.3f s in %d pieces", grid[-1], len(bounds) - 1)
     # every run starts at the levitated static state (parked runs take the fixed-step path, plan.check_run)
-    Xs = _integrate(dae, np.zeros(cm.n_state), bounds, grid, h, cvodes_options(sc.cvodes_rtol), on_progress)
-    Y, G = (v.full() for v in cm.record.map(N)(Xs, grid[None, :], inputs(grid), P))
+    with sigint_deferred() as flag:
+        Xs, n = _integrate(dae, np.zeros(cm.n_state), bounds, grid, h, cvodes_options(sc.cvodes_rtol), on_progress,
+                           flag)
+    Y, G = (v.full() for v in cm.record.map(n)(Xs[:, :n], grid[None, :n], inputs(grid[:n]), P))
     t2 = _time.perf_counter()
     rec = Recorder(plan, sim.girder.maps())
     n_rec = cm.n_rec  # the recorded outputs, then the tracked ones (Recorder keeps what it needs)
     for i in range(Nv):
         rec.store_vehicle(i, 0, Y[i * n_rec:(i + 1) * n_rec])
     rec.store_girder(0, G[:cm.nm], G[cm.nm:])
-    return assemble_result(plan, rec, sim.girder, N, True, [], {"build_s": t1 - t0, "run_s": t2 - t1})
+    complete = n == N
+    return assemble_result(plan, rec, sim.girder, n, complete, [] if complete else [interrupted_message],
+                           {"build_s": t1 - t0, "run_s": t2 - t1})

@@ -102,7 +102,7 @@ class Simulation:
         """Integrate; ``on_progress(fraction)`` is called as the run advances (raising
         ``KeyboardInterrupt`` from it stops the run like SIGINT)."""
         if self.sc.integrator == "cvodes":
-            return run_cvodes(self, on_progress)
+            return run_cvodes(self, on_progress, INTERRUPTED)
         plan, h = self.plan, self.sc.dt_s
         t0 = _time.perf_counter()
         with sigint_deferred() as flag:  # SIGINT stops the run between compiled calls
