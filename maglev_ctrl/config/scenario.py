@@ -79,6 +79,14 @@ SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
     "irregularity.taper_m": ("float", "nonnegative", "length over which the profile is faded in from x = "
                              "start of the vehicle, so the levitated static state is a consistent initial "
                              "condition"),
+    # ---- rail step (a girder joint offset, maglev_ctrl.guideway.rail_step)
+    "rail_step.position_m": ("float", "nonnegative", "rail step: x of the joint (the middle of its ramp) from the "
+                             "start of the track, m (200: the base case's first support)"),
+    "rail_step.height_m": ("float", "any", "rail step: vertical offset of the rail after the joint, m, z down "
+                           "(> 0: the rail comes closer to the magnets, the gap closes); 0 for none"),
+    "rail_step.ramp_length_m": ("float", "positive", "rail step: length of the C2 (quintic) ramp that stands for "
+                                "the step, m; its crossing should take >= 4 time steps"),
+    # ---- end rail step
     "output.vehicle_channels": ("list", "", "vehicle output groups recorded for every vehicle: any of 'gaps', "
                                 "'currents', 'forces', 'lateral_forces', 'cabin', 'strokes', or exact output "
                                 "names such as 'bogie1.sensor1.gap'"),
@@ -88,7 +96,7 @@ SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
                             "use every step)"),
 }
 
-_SECTIONS = ("layout", "irregularity", "output")
+_SECTIONS = ("layout", "irregularity", "rail_step", "output")
 VEHICLE_GROUPS = ("gaps", "currents", "forces", "lateral_forces", "cabin", "strokes", "voltages")
 
 
@@ -120,6 +128,9 @@ class Scenario:
     profile_file: str = ""
     plates: str = "independent"
     taper_m: float = 20.0
+    rail_step_position_m: float = 200.0
+    rail_step_height_m: float = 0.0
+    rail_step_ramp_length_m: float = 0.2
     vehicle_channels: tuple = ("gaps", "currents", "forces", "cabin")
     girder_points: tuple = (0.25, 0.5)
     record_every: int = 1
@@ -143,6 +154,7 @@ class Scenario:
 
 
 _FIELD_OF = {k: k.split(".")[-1] for k in SCENARIO_KEYS}
+_FIELD_OF.update({k: k.replace(".", "_") for k in SCENARIO_KEYS if k.startswith("rail_step.")})
 
 
 def _bad(where: str, key: str, value: Any, expected: str) -> ParameterError:

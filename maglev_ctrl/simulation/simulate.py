@@ -36,6 +36,7 @@ from ..config.params import Params
 from ..config.scenario import Scenario
 from ..guideway.irregularity import IrregularityProfile, load_profile
 from ..guideway.layout import Layout
+from ..guideway.rail_step import scenario_rail_step, with_rail_step
 from ..guideway.taper import TaperedProfile
 from .assemble import Recorder, assemble_result
 from .girder_output import GirderOutputs
@@ -80,6 +81,8 @@ class Simulation:
         rear, front = self.iface.extent
         # every point starts on untouched (zero) profile; the irregularity fades in ahead
         self.profile = TaperedProfile(profile, float(self.X0.max() + front), self.sc.taper_m)
+        self.profile = with_rail_step(self.profile, scenario_rail_step(  # [scenario.rail_step]
+            self.sc, float(self.X0.max() + front), self.track_length))
         self.inputs = RailInputs(self.profile, self.iface, self.model.n_inputs, self.X0, self.sc.speed)
         self.girder = GirderOutputs(self.layout, self.modes, self.sc.girder_points,
                                     self.p["design_codes.twist_base_length"])
