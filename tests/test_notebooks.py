@@ -276,6 +276,68 @@ CHECKS = {"01_stability.ipynb": _check_stability, "02_time_simulation.ipynb": _c
           "06_real_guideways.ipynb": _check_real_guideways}
 
 
+# ---- notebook 07 (nonlinear limits, maglev_ctrl.analysis.limits_study)
+SHOWN["07_nonlinear_limits.ipynb"] = {
+    "peak rel diff": "peak_rel_diff", "rms rel diff": "rms_rel_diff", "history diff": "history_diff",
+    "base outcome": "base_outcome", "base saturation [s]": "S_nl['voltage_saturation_time_s']",
+    "validity figure": "S_lin['magnet_linearisation_error_max']", "scaling ratio": "scaling_ratio",
+    "train outcome": "train_outcome", "train gap min [mm]": "train_gap_min_mm",
+    "train gap max [mm]": "train_gap_max_mm", "step ok [mm]": "step_ok_mm", "step fail [mm]": "step_fail_mm",
+    "step tol [mm]": "step_tol_mm", "step runs": "step_runs", "elapsed [s]": "elapsed_s",
+}
+# the full study's brackets (docs/figures/make_limits.py, tolerance 0.1 mm; docs/figures/limits/steps.csv):
+# case -> (largest step ridden over, smallest step with contact), mm
+STEP_FINE_MM = {"table3 on +1": (3.9375, 4.0), "redesigned on +1": (4.25, 4.3125)}
+
+
+def _check_limits(f: dict) -> list[str]:
+    """Notebook 07: (a) the two magnet models agree on the base case (peaks within 1.5 %:
+    the relative nonlinear terms are of the order of the squares of the largest relative
+    deviations, gap 1.19/8 and current 2.5/15.8; RMS within 0.1 %), no limit is reached, and
+    the linear run's validity figure is the README's 1.44 %; halving the amplitude divides
+    the difference by about 4 (O(eps^2): 3.5..4.5).  (b) at the resonance (440 km/h) the
+    linear model leaves [0, 2 z_o] (README, Fig. 17) and each outcome follows from the gaps
+    shown.  (c) every bisection bracket is a contact-free run and a failed one no wider than
+    the tolerance, and it holds the full study's finer bracket."""
+    bad = []
+    for q, d in f["peak rel diff"].items():
+        if not abs(d) < 0.015:
+            bad.append(f"(a) peak of {q}: nonlinear/linear - 1 = {d:.4f} (expected within 1.5 %)")
+    for q, d in f["rms rel diff"].items():
+        if not abs(d) < 1e-3:
+            bad.append(f"(a) RMS of {q}: nonlinear/linear - 1 = {d:.2e} (expected within 0.1 %)")
+    if f["base outcome"] != "ok" or f["base saturation [s]"] != 0:
+        bad.append(f"(a) the nonlinear base case: {f['base outcome']}, saturated {f['base saturation [s]']} s")
+    if abs(f["validity figure"] - 0.0144) > 5e-4:
+        bad.append(f"(a) validity figure {f['validity figure']:.5f} (README: 1.44 %)")
+    if not 3.5 <= f["scaling ratio"] <= 4.5:
+        bad.append(f"(a) halving the amplitude divides the difference by {f['scaling ratio']:.3f} (O(eps^2): ~4)")
+    z_o_mm, skid_mm = 8.0, 16.0
+    for case, o in f["train outcome"].items():
+        gmin, gmax = f["train gap min [mm]"][case], f["train gap max [mm]"][case]
+        if " linear " in f" {case} " and o != ("ok" if 0 < gmin and gmax < 2 * z_o_mm else "contact"):
+            bad.append(f"(b) {case}: outcome {o} with gaps {gmin:.2f}..{gmax:.2f} mm")
+        if "nonlinear" in case and o == "ok" and not (0 < gmin and gmax < skid_mm):
+            bad.append(f"(b) {case}: no contact reported with gaps {gmin:.2f}..{gmax:.2f} mm")
+    if f["train outcome"].get("440 linear -") != "contact":
+        bad.append(f"(b) linear model at 440 km/h: {f['train outcome'].get('440 linear -')} (README: contact)")
+    tol = f["step tol [mm]"]
+    for case, runs in f["step runs"].items():
+        ok, fail = f["step ok [mm]"][case], f["step fail [mm]"][case]
+        outcomes = {round(abs(h), 9): o for h, o in runs}
+        if not (fail - ok <= tol + 1e-9 and outcomes.get(round(ok, 9)) == "ok" and
+                outcomes.get(round(fail, 9), "ok") != "ok"):
+            bad.append(f"(c) {case}: bracket [{ok}, {fail}] mm, tolerance {tol} mm, runs {runs}")
+        fine = STEP_FINE_MM.get(case)
+        if fine and not (ok <= fine[0] + 1e-9 and fail >= fine[1] - 1e-9):
+            bad.append(f"(c) {case}: bracket [{ok}, {fail}] mm does not hold the full study's {fine} mm")
+    return bad
+
+
+CHECKS["07_nonlinear_limits.ipynb"] = _check_limits
+# ---- end notebook 07
+
+
 @pytest.fixture(scope="module")
 def jupyter_path(tmp_path_factory) -> str:
     """A data directory holding a ``python3`` kernel spec that launches this interpreter."""
@@ -331,6 +393,7 @@ def _params(name: str, *marks):
     _params("03_resonance.ipynb", pytest.mark.slow),
     _params("04_gain_redesign.ipynb", pytest.mark.slow),
     _params("06_real_guideways.ipynb", pytest.mark.slow),
+    _params("07_nonlinear_limits.ipynb", pytest.mark.slow),
 ])
 def test_notebook_runs_and_shows_the_documented_numbers(path, tmp_path, monkeypatch, jupyter_path):
     monkeypatch.setenv("MAGLEV_NB_FAST", "1")
