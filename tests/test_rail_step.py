@@ -12,7 +12,7 @@ from maglev_ctrl import Simulation, load_scenario
 from maglev_ctrl.config.params import ParameterError
 from maglev_ctrl.guideway.rail_step import RailStep, RailStepProfile, smoothstep5
 
-H, L, XJ = 0.003, 0.2, 12.0  # step height, ramp length, joint position (m)
+H, L, XJ = 0.003, 1.0, 12.0  # step height, ramp length (24 steps of 0.5 ms at 300 km/h), joint position (m)
 
 
 def step_scenario(**kw):
@@ -131,7 +131,7 @@ def test_vehicle_rides_the_step_linear_and_symmetric():
     res = [Simulation(step_scenario(extra_time_s=3.0, **{"rail_step.height_m": h})).run() for h in (H, H / 2)]
     g1, g2 = (r["vehicle1.bogie1.sensor1.gap"] for r in res)
     assert np.max(np.abs(g1 - 2 * g2)) <= 1e-9 * np.max(np.abs(g1))
-    assert np.min(g1) < -0.3 * H  # the rail comes closer: the gap closes first
+    assert np.min(g1) < -0.2 * H  # the rail comes closer: the gap closes first (by 0.27 H here)
     assert abs(g1[-1]) < 1e-3 * np.max(np.abs(g1))
     r3 = Simulation(step_scenario(model="3d")).run()
     left, right = r3["vehicle1.bogie1.sensor1.gap"], r3["vehicle1.bogie1.sensor2.gap"]

@@ -301,11 +301,14 @@ def train_study(speeds_kmh: Iterable[float] = (420, 430, 440, 450, 460, 470), sp
 
 # ---------------------------------------------------------------------------- (c) the rail step
 def step_scenario(speed_kmh: float = 300.0, run_in_m: float = 30.0, run_out_m: float = 5.0,
-                  ramp_length_m: float | None = None, **sets: Any) -> Scenario:
+                  ramp_length_m: float | None = None, dt_s: float = 1e-4, **sets: Any) -> Scenario:
     """The base case shortened for the step study: ``run_in_m`` of irregular ground (the
     20 m fade-in included), the 25 m girder with the joint at its first support, and
-    ``run_out_m`` after it; ``sets`` are further ``scenario.*`` overrides (without the prefix)."""
-    over = {"scenario.speed_kmh": float(speed_kmh), "scenario.layout.run_in_m": float(run_in_m),
+    ``run_out_m`` after it, with a time step that resolves the ramp (``dt_s``; 24 steps on
+    the default 0.2 m ramp at 300 km/h, :data:`~maglev_ctrl.guideway.rail_step.MIN_STEPS_ON_RAMP`);
+    ``sets`` are further ``scenario.*`` overrides (without the prefix)."""
+    over = {"scenario.speed_kmh": float(speed_kmh), "scenario.dt_s": float(dt_s),
+            "scenario.layout.run_in_m": float(run_in_m),
             "scenario.layout.run_out_m": float(run_out_m), "scenario.rail_step.position_m": float(run_in_m),
             "scenario.output.vehicle_channels": ["gaps"]}
     if ramp_length_m is not None:

@@ -85,7 +85,7 @@ SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
     "rail_step.height_m": ("float", "any", "rail step: vertical offset of the rail after the joint, m, z down "
                            "(> 0: the rail comes closer to the magnets, the gap closes); 0 for none"),
     "rail_step.ramp_length_m": ("float", "positive", "rail step: length of the C2 (quintic) ramp that stands for "
-                                "the step, m; its crossing should take >= 4 time steps"),
+                                "the step, m; its crossing should take >= 20 time steps (dt_s)"),
     # ---- end rail step
     "output.vehicle_channels": ("list", "", "vehicle output groups recorded for every vehicle: any of 'gaps', "
                                 "'currents', 'forces', 'lateral_forces', 'cabin', 'strokes', or exact output "

@@ -33,7 +33,10 @@ from ..config.params import ParameterError
 
 __all__ = ["RailStep", "RailStepProfile", "STEP_CHANNELS", "scenario_rail_step", "smoothstep5", "with_rail_step"]
 
-MIN_STEPS_ON_RAMP = 4  # fewer time steps on the ramp under-resolve its V^2 r'' pulse (a warning)
+# fewer time steps on the ramp under-resolve its V^2 r'' pulse (a warning): at 300 km/h over the
+# 0.2 m ramp, a 3 mm step gives a smallest gap of 3.22 / 4.24 / 4.22 mm with dt = 0.5 / 0.25 /
+# 0.1 ms (4.8 / 9.6 / 24 steps on the ramp; 3D base case, nonlinear magnets)
+MIN_STEPS_ON_RAMP = 20
 
 STEP_CHANNELS = ("vertical_left", "vertical_right")
 
