@@ -285,9 +285,9 @@ SHOWN["07_nonlinear_limits.ipynb"] = {
     "train gap max [mm]": "train_gap_max_mm", "step ok [mm]": "step_ok_mm", "step fail [mm]": "step_fail_mm",
     "step tol [mm]": "step_tol_mm", "step runs": "step_runs", "elapsed [s]": "elapsed_s",
 }
-# the full study's brackets (docs/figures/make_limits.py, tolerance 0.1 mm; docs/figures/limits/steps.csv):
-# case -> (largest step ridden over, smallest step with contact), mm
-STEP_FINE_MM = {"table3 on +1": (3.9375, 4.0), "redesigned on +1": (4.25, 4.3125)}
+# the full study's brackets (docs/figures/make_limits.py, tolerance 0.1 mm, dt = 0.1 ms;
+# docs/figures/limits/steps.csv): case -> (largest step ridden over, smallest step with contact), mm
+STEP_FINE_MM = {"table3 on +1": (4.1875, 4.25), "redesigned on +1": (4.25, 4.3125)}
 
 
 def _check_limits(f: dict) -> list[str]:
@@ -296,8 +296,8 @@ def _check_limits(f: dict) -> list[str]:
     deviations, gap 1.19/8 and current 2.5/15.8; RMS within 0.1 %), no limit is reached, and
     the linear run's validity figure is the README's 1.44 %; halving the amplitude divides
     the difference by about 4 (O(eps^2): 3.5..4.5).  (b) at the resonance (440 km/h) the
-    linear model leaves [0, 2 z_o] (README, Fig. 17) and each outcome follows from the gaps
-    shown.  (c) every bisection bracket is a contact-free run and a failed one no wider than
+    linear model leaves [0, 2 z_o] (README, Fig. 17), each linear outcome follows from the
+    gaps shown, and the nonlinear model with the voltage limit does not ride through either.  (c) every bisection bracket is a contact-free run and a failed one no wider than
     the tolerance, and it holds the full study's finer bracket."""
     bad = []
     for q, d in f["peak rel diff"].items():
@@ -321,6 +321,9 @@ def _check_limits(f: dict) -> list[str]:
             bad.append(f"(b) {case}: no contact reported with gaps {gmin:.2f}..{gmax:.2f} mm")
     if f["train outcome"].get("440 linear -") != "contact":
         bad.append(f"(b) linear model at 440 km/h: {f['train outcome'].get('440 linear -')} (README: contact)")
+    if f["train outcome"].get("440 nonlinear on") not in ("contact", "diverged"):
+        bad.append(f"(b) nonlinear model with the voltage limit at 440 km/h: "
+                   f"{f['train outcome'].get('440 nonlinear on')} (README 'Nonlinear limits': it does not ride through)")
     tol = f["step tol [mm]"]
     for case, runs in f["step runs"].items():
         ok, fail = f["step ok [mm]"][case], f["step fail [mm]"][case]
