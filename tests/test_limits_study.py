@@ -42,7 +42,7 @@ def test_bisection_brackets_a_known_threshold(monkeypatch):
         assert abs(b.ok) <= threshold < abs(b.fail) and b.width <= tol
         assert math.copysign(1, b.fail) == sign
         assert len(b.runs) == 2 + math.ceil(math.log2(h_max / tol))
-        assert [o for h, o, *_ in b.runs if abs(h) <= threshold] == ["ok"] * sum(abs(h) <= threshold for h, *_ in b.runs)
+        assert all((o == "ok") == (abs(h) <= threshold) for h, o, *_ in b.runs)
     b = ls.step_limit(None, None, tol=tol, h_max=2e-3)  # no contact up to h_max: no upper bracket
     assert b.fail == math.inf and len(b.runs) == 2
     with pytest.raises(ValueError, match="sign"):
@@ -56,7 +56,7 @@ def test_outcome_of_runs():
                                   "scenario.layout.run_in_m": 25.0, "scenario.layout.run_out_m": 10.0})
     res = Simulation(sc).run()
     assert ls.outcome(res) == "ok" and not ls.has_contact(res)
-    big = Simulation(sc.replace(rail_step_position_m=12.0, rail_step_height_m=-0.02)).run()
+    big = Simulation(sc.replace(rail_step_position_m=12.0, rail_step_height_m=-0.02, rail_step_ramp_length_m=1.0)).run()
     assert big.summary["gap_max_m"] >= 0.016 and ls.outcome(big) == "contact"
     nan = SimpleNamespace(summary={"gap_min_m": float("nan"), "gap_max_m": 0.01, "magnet_model": "nonlinear",
                                    "contact_events": 3}, channels=[])
