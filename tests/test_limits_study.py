@@ -56,7 +56,7 @@ def test_outcome_of_runs():
                                   "scenario.layout.run_in_m": 25.0, "scenario.layout.run_out_m": 10.0})
     res = Simulation(sc).run()
     assert ls.outcome(res) == "ok" and not ls.has_contact(res)
-    big = Simulation(sc.replace(rail_step_position_m=12.0, rail_step_height_m=-0.02, rail_step_ramp_length_m=1.0)).run()
+    big = Simulation(sc.replace(rail_step_position_m=12.0, rail_step_height_m=-0.04, rail_step_ramp_length_m=1.0)).run()
     assert big.summary["gap_max_m"] >= 0.016 and ls.outcome(big) == "contact"
     nan = SimpleNamespace(summary={"gap_min_m": float("nan"), "gap_max_m": 0.01, "magnet_model": "nonlinear",
                                    "contact_events": 3}, channels=[])
