@@ -119,12 +119,12 @@ def test_small_amplitude_difference_is_second_order(params, kind, state):
 
 def _inactive_limit_params(p):
     return p.with_overrides({"vehicle.limits.contact": False, "vehicle.limits.voltage_max": math.inf,
-                             "vehicle.limits.current_max": math.inf})
+                             "vehicle.limits.current_max": math.inf, "vehicle.limits.unidirectional_current": False})
 
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_inactive_limits_change_nothing_bit_for_bit(params, kind):
-    """Contact off and V_max = i_max = inf: the limited model equals plain Eqs. (18)-(19) exactly."""
+    """Contact off, V_max = i_max = inf and no current floor: the limited model equals plain Eqs. (18)-(19) exactly."""
     p = _inactive_limit_params(params)
     plain, limited = build_vehicle(p, kind, "nonlinear", limits=False), build_vehicle(p, kind, "nonlinear")
     assert limited.model_hash != plain.model_hash
@@ -164,6 +164,15 @@ def test_limits_act_as_stated(params):
     assert xd[2] == 0.0
     xd, _ = run(di=lim.current_max - ems.i_o + 0.1, v=-200.0)  # above i_max, driven down: free
     assert xd[2] < 0
+    xd, _ = run(di=-ems.i_o - 0.1, v=-200.0)  # below zero current, driven down: held (two-quadrant chopper)
+    assert xd[2] == 0.0
+    xd, _ = run(di=-ems.i_o - 0.1, v=200.0)  # below zero, driven up: free
+    assert xd[2] > 0
+    # the field force reads the current clipped to [0, i_max]: beyond either bound it is the bound's force
+    dyn = lambda di: np.asarray(m.dynamics(np.r_[0.0, 0.0, di, np.zeros(5)], np.zeros(4), 0.0)).ravel()[1]
+    assert dyn(-ems.i_o - 0.5) == dyn(-ems.i_o)
+    assert dyn(lim.current_max - ems.i_o + 3.0) == dyn(lim.current_max - ems.i_o)
+    assert dyn(lim.current_max - ems.i_o - 3.0) != dyn(lim.current_max - ems.i_o)
     z_o = params["vehicle.magnet.nominal_gap"]
     _, y = run(z=-z_o - 1e-3)  # 1 mm into the rail, at rest
     assert y["loop1.contact_force_z"] == pytest.approx(lim.rail_stiffness * 1e-3, rel=1e-12)

@@ -113,6 +113,8 @@ SCHEMA: dict[str, Spec] = {
                                     doc="chopper voltage limit: |coil voltage| <= V_max (nonlinear magnet)"),
     "vehicle.limits.current_max": S("A", check="positive", inf_ok=True,
                                     doc="coil current limit i_max: the current does not rise past it (nonlinear magnet)"),
+    "vehicle.limits.unidirectional_current": S("-", "bool", doc="nonlinear magnet: the coil current does not fall "
+                                               "below 0 (two-quadrant chopper); false: no floor"),
     "vehicle.limits.contact": S("-", "bool", doc="nonlinear magnet: magnet-rail and skid contacts as unilateral "
                                 "spring-dampers (false: none)"),
     "vehicle.limits.rail_contact_stiffness": S("N/m", check="nonnegative", doc="magnet-rail contact stiffness "

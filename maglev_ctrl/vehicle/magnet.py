@@ -43,8 +43,12 @@ class MagnetLimits:
     """Actuator and gap limits of one magnet (``vehicle.limits.*``).
 
     ``voltage_max`` bounds the absolute coil voltage to ``[-voltage_max, voltage_max]``
-    (two-quadrant chopper); ``current_max`` stops the current from rising past it.  Both are
-    exact clippings (``fmin``/``fmax``, ``if_else``), not smooth ones: below the limit the
+    (two-quadrant chopper); ``current_max`` stops the current from rising past it and, with
+    ``unidirectional``, the current does not fall below zero (a two-quadrant chopper cannot
+    reverse it: without the floor a large negative voltage drives the current through zero,
+    where the force ``(c/4)(i/z)^2`` rises again with the voltage falling and the loop turns
+    round).  The field force reads the current clipped to ``[0, current_max]``, so an explicit
+    step that overshoots a current bound does not act beyond it.  All are exact clippings (``fmin``/``fmax``, ``if_else``), not smooth ones: below the limit the
     model is the unlimited one exactly, and the fixed-step integrator needs no smoothness
     beyond continuity of the state.  With ``contact`` the magnet-rail contact (gap <= 0) and
     the skid contact (gap >= ``skid_gap``) are unilateral spring-dampers, and the field
@@ -57,6 +61,7 @@ class MagnetLimits:
     contact: bool
     rail_stiffness: float
     rail_damping: float
+    unidirectional: bool
     skid_gap: float
     skid_stiffness: float
     skid_damping: float
@@ -67,6 +72,7 @@ class MagnetLimits:
         s = "vehicle.limits."
         return cls(
             voltage_max=p[s + "voltage_max"], current_max=p[s + "current_max"], contact=p[s + "contact"],
+            unidirectional=p[s + "unidirectional_current"],
             rail_stiffness=p[s + "rail_contact_stiffness"], rail_damping=p[s + "rail_contact_damping"],
             skid_gap=p[s + "skid_gap"], skid_stiffness=p[s + "skid_stiffness"],
             skid_damping=p[s + "skid_damping"], field_gap_floor=p[s + "field_gap_floor"])
@@ -131,9 +137,17 @@ class NonlinearMagnet:
         z = self.z_o + gap
         return ca.fmax(z, self.limits.field_gap_floor) if self._contact_on() else z
 
+    def _field_current(self, i_abs):
+        """The current the field force reads: clipped to the current bounds, if any."""
+        lim = self.limits
+        if lim is None:
+            return i_abs
+        i_abs = ca.fmin(i_abs, lim.current_max)
+        return ca.fmax(i_abs, 0) if lim.unidirectional else i_abs
+
     def forces(self, i_m, gap_m, zrate_m):
         """As :meth:`LinearMagnet.forces`; ``contact`` is zero when contact is disabled."""
-        dF = self.force(self.ems.i_o + i_m, self._field_gap(gap_m)) - self.ems.F_o
+        dF = self.force(self._field_current(self.ems.i_o + i_m), self._field_gap(gap_m)) - self.ems.F_o
         contact = self._contact(self.z_o + gap_m, zrate_m) if self._contact_on() else ca.SX.zeros(gap_m.shape)
         return dF, contact
 
@@ -147,6 +161,8 @@ class NonlinearMagnet:
         cur_dot = self.current_rate(i_abs, self._field_gap(gap_s), gapd_s, v_abs)
         if lim is not None:
             cur_dot = ca.if_else(ca.logic_and(i_abs >= lim.current_max, cur_dot > 0), 0, cur_dot)
+            if lim.unidirectional:
+                cur_dot = ca.if_else(ca.logic_and(i_abs <= 0, cur_dot < 0), 0, cur_dot)
         return cur_dot, v_abs - ems.v_o
 
 
