@@ -3,20 +3,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 import re
 
 import numpy as np
 import pytest
+from scipy.interpolate import CubicSpline
 
 from maglev_ctrl.config.params import ParameterError, default_params
 from maglev_ctrl.guideway.girder import GirderProperties
+from maglev_ctrl.guideway.modal import NUMPY
 from maglev_ctrl.guideway.mode_file import TabulatedModes, read_modes, write_modes
 
 FIELDS = ("x", "omega", "zeta", "lumped_fraction", "w", "v", "theta", "My", "Mz")
-
-
-class _NumpyOps:
-    name = "numpy"
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +60,7 @@ def test_provider_protocol_matches_the_analytic_span(g, tab):
     assert [s.label for s in specs[:3]] == [1, 2, 3]
     np.testing.assert_allclose([s.omega for s in specs[:10]], g.omega_vertical(np.arange(1, 11)), rtol=1e-15)
     xi = np.linspace(0.1, g.length - 0.1, 97)
-    res = tab.section_shapes(_NumpyOps(), xi, g.length, tab.shape_data(), specs, (0, 1, 2))
+    res = tab.section_shapes(NUMPY, xi, g.length, tab.shape_data(), specs, (0, 1, 2))
     for o, tol in ((0, 3e-6), (1, 1.1e-4), (2, 2.5e-3)):
         w, v, th = res[o]
         assert all(c is None for c in v)  # no lateral component in vertical or torsion modes
@@ -71,43 +70,90 @@ def test_provider_protocol_matches_the_analytic_span(g, tab):
         got_w, got_t = np.column_stack(w[:10]), np.column_stack(th[10:])
         assert np.max(np.abs(got_w - ref_w)) < tol * np.max(np.abs(ref_w))
         assert np.max(np.abs(got_t - ref_t)) < tol * np.max(np.abs(ref_t))
-    # the shapes come from the runtime data: doubled data, doubled shapes
-    twice = tab.section_shapes(_NumpyOps(), xi, g.length, 2 * tab.shape_data(), specs[:1], (0,))
-    np.testing.assert_allclose(twice[0][0][0], 2 * res[0][0][0], rtol=1e-12)
+    # with runtime shapes the shapes come from the runtime data: doubled coefficients (the
+    # grid head too: a uniform grid's head is n / L, which doubles nothing but the interval
+    # index; so scale the coefficient blocks only), doubled shapes
+    rt = dataclasses.replace(tab, runtime_shapes=True)
+    data = rt.shape_data()
+    assert tab.shape_data().size == 0 and data.size == 1 + 200 * (1 + 4 * 30)
+    twice = data.copy()
+    twice[1:] *= 2
+    twice[1::1 + 4 * 30] = data[1::1 + 4 * 30]  # each block's first entry is its grid point x_k
+    res2 = rt.section_shapes(NUMPY, xi, g.length, twice, specs[:1], (0,))
+    np.testing.assert_allclose(res2[0][0][0], 2 * res[0][0][0], rtol=1e-12)
     assert tab.stiffness() == {"EI_y": g.EI_y, "EI_z": g.EI_z, "GJ": g.GJ}
 
 
-class _CasadiOps:
-    name = "casadi"
-
-    @staticmethod
-    def column(x):
-        return x
-
-
-def test_casadi_back_end_is_the_numpy_spline(g):
-    """The CasADi evaluation (compiled-kernel path) of a continuous girder's FE modes equals
-    the NumPy splines, values and both derivatives, to round-off."""
-    ca = pytest.importorskip("casadi")
+def _fe_modes(g, spans=(20.0, 25.0)):
     from maglev_ctrl.guideway.fe_beam import FEUnit, Support, fe_modes
 
-    m = fe_modes(FEUnit(g, (20.0, 25.0), supports=(Support(), Support(k_vertical=1e9), Support()),
-                        elements_per_span=20, torsion_refinement=2, n_modes={"vertical": 4, "lateral": 3,
-                                                                             "torsion": 3}))
+    sup = tuple(Support(k_vertical=1e9) if 0 < j < len(spans) else Support() for j in range(len(spans) + 1))
+    return fe_modes(FEUnit(g, spans, supports=sup, elements_per_span=20, torsion_refinement=2,
+                           n_modes={"vertical": 4, "lateral": 3, "torsion": 3}))
+
+
+@pytest.mark.parametrize("spans", [(20.0, 25.0), (25.0, 25.0)])
+def test_spline_evaluator_is_scipys_cubic_spline(g, spans):
+    """The one spline evaluator (interval located once per point, each mode's cubic by
+    Horner from the interval's coefficients) gives scipy's not-a-knot CubicSpline of the
+    table, values and the first three derivatives, within 1e-14 of each column's peak, at
+    random points, at the grid points and just left of them; on a non-uniform grid (a
+    20 + 25 m girder: searched intervals) and a uniform one (25 + 25 m: floor(x n / L))."""
+    m = _fe_modes(g, spans)
+    assert m._shapes.uniform == (spans[0] == spans[1])
+    x = np.concatenate([np.random.default_rng(7).uniform(0, m.length, 2000), m.x[:-1], m.x[1:-1] - 1e-12])
+    for nu in range(4):
+        ours = np.stack(m.shapes(x, nu))
+        ref = np.stack([CubicSpline(m.x, getattr(m, k), axis=0, bc_type="not-a-knot")(x, nu)
+                        for k in ("w", "v", "theta")])
+        scale = np.maximum(np.max(np.abs(ref), axis=1, keepdims=True), 1e-300)
+        assert np.max(np.abs(ours - ref) / scale) < 1e-14, nu
+
+
+@pytest.mark.parametrize("runtime", [False, True])
+def test_casadi_back_end_is_the_numpy_spline(g, runtime):
+    """The CasADi evaluation (compiled-kernel path) of a continuous girder's FE modes equals
+    the NumPy evaluation, values and both derivatives, to 1e-14 of the peak (the same
+    operations), with the coefficients compiled in as constants or passed as runtime data;
+    the columns that are zero in the table are None in both."""
+    ca = pytest.importorskip("casadi")
+    from maglev_ctrl.guideway.modal import CASADI
+
+    m = dataclasses.replace(_fe_modes(g), runtime_shapes=runtime)
     specs = m.mode_specs(("vertical", "lateral", "torsion"))[::2]
-    xi_sym = ca.SX.sym("xi", 4)
-    res = m.section_shapes(_CasadiOps(), xi_sym, m.length, m.shape_data(), specs, (0, 1, 2))
-    xi = np.array([0.3, 7.77, 20.0, 44.1])
-    ref = m.section_shapes(_NumpyOps(), xi, m.length, m.shape_data(), specs, (0, 1, 2))
+    xi_sym = ca.SX.sym("xi", 5)
+    data = m.shape_data()
+    d_sym = ca.SX.sym("d", data.size)
+    res = m.section_shapes(CASADI, xi_sym, m.length, d_sym, specs, (0, 1, 2))
+    xi = np.array([0.3, 7.77, 20.0, 44.1, 45.0])
+    ref = m.section_shapes(NUMPY, xi, m.length, data, specs, (0, 1, 2))
     for o in (0, 1, 2):
         for c in range(3):
             for j, expr in enumerate(res[o][c]):
                 assert (expr is None) == (ref[o][c][j] is None)
                 if expr is None:
                     continue
-                got = np.array(ca.Function("f", [xi_sym], [expr])(xi)).ravel()
+                got = np.array(ca.Function("f", [xi_sym, d_sym], [expr])(xi, data)).ravel()
                 scale = np.max(np.abs(m.shapes(m.x, o)[c]))
-                np.testing.assert_allclose(got, ref[o][c][j], atol=1e-11 * scale, rtol=0)
+                np.testing.assert_allclose(got, ref[o][c][j], atol=1e-14 * scale, rtol=0)
+
+
+def test_runtime_shapes_share_the_structure_and_constants_do_not(g):
+    """Two FE girders on one mesh with different bearings: with runtime shapes they have one
+    structure key (one compiled kernel) and different shape data; with the coefficients
+    compiled in, different keys and no runtime data."""
+    from maglev_ctrl.guideway.fe_beam import FEUnit, Support, fe_modes
+
+    def unit(k, runtime):
+        m = fe_modes(FEUnit(g, (25.0,), supports=(Support(k_vertical=k), Support(k_vertical=k)),
+                            elements_per_span=10, n_modes={"vertical": 3, "lateral": 0, "torsion": 0}))
+        return dataclasses.replace(m, runtime_shapes=runtime)
+
+    a, b = unit(1e9, True), unit(2e9, True)
+    assert a.structure_key() == b.structure_key()
+    assert a.shape_data().size == b.shape_data().size > 0 and not np.array_equal(a.shape_data(), b.shape_data())
+    a, b = unit(1e9, False), unit(2e9, False)
+    assert a.structure_key() != b.structure_key() and a.shape_data().size == 0
 
 
 def test_rail_point_kinematics(tab):

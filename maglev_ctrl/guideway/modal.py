@@ -30,6 +30,7 @@ unit, and within a unit in the provider's order.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, NamedTuple, Protocol, Sequence, runtime_checkable
 
@@ -60,21 +61,35 @@ def check_family(family: str, allowed: Sequence[str] = FAMILIES) -> str:
 class Ops:
     """The operations a shape definition may use, for one numeric back end.
 
-    ``sin``, ``cos``, ``sqrt``, ``exp`` elementwise; ``column(xi)`` turns a point list into
-    the back end's column shape; ``zeros_like(xi)``; ``hstack(columns, n_rows)`` stacks
-    columns (one per mode) into an (n_points x n_modes) matrix, ``None`` standing for an
-    identically zero column; ``scale_rows(M, col)`` and ``scale_cols(M, row)``."""
+    ``sin``, ``cos``, ``sqrt``, ``exp``, ``floor`` elementwise, ``fmin``, ``fmax``
+    elementwise of two operands; ``column(xi)`` turns a point list into the back end's
+    column shape; ``hstack(columns, n_rows)`` stacks columns (one per mode) into an
+    (n_points x n_modes) matrix, ``None`` standing for an identically zero column;
+    ``scale_rows(M, col)`` and ``scale_cols(M, row)``; ``mtimes``.
+
+    Table look-up, for shape definitions that read tabulated runtime data: ``interval(grid,
+    x)`` the index k of the grid interval ``grid[k] <= x < grid[k+1]`` of every point
+    (clipped to the first and last interval; ``grid`` ascending); ``take(data, start,
+    count)`` for every point p the ``count`` consecutive entries ``data[start_p ...]`` as
+    one row, an (n_points x count) matrix.  ``start`` must hold integers (as floats) with
+    ``0 <= start_p <= len(data) - count``.  In CasADi both are calls of small compiled
+    look-up functions, one per point, so ``data`` stays a runtime input."""
 
     name: str
     sin: Callable
     cos: Callable
     sqrt: Callable
     exp: Callable
+    floor: Callable
+    fmin: Callable
+    fmax: Callable
     column: Callable
     hstack: Callable
     scale_rows: Callable
     scale_cols: Callable
     mtimes: Callable
+    interval: Callable
+    take: Callable
 
 
 def _np_hstack(cols: Sequence[Any], n_rows: int) -> np.ndarray:
@@ -85,12 +100,24 @@ def _np_hstack(cols: Sequence[Any], n_rows: int) -> np.ndarray:
     return out
 
 
-NUMPY = Ops("numpy", np.sin, np.cos, np.sqrt, np.exp,
+def _np_interval(grid: Any, x: Any) -> np.ndarray:
+    grid = np.asarray(grid, dtype=float).reshape(-1)
+    k = np.searchsorted(grid, np.asarray(x, dtype=float).reshape(-1), side="right") - 1
+    return np.clip(k, 0, grid.size - 2).astype(float)
+
+
+def _np_take(data: Any, start: Any, count: int) -> np.ndarray:
+    data = np.asarray(data, dtype=float).reshape(-1)
+    first = np.asarray(start, dtype=float).reshape(-1).astype(np.intp)
+    return data[first[:, None] + np.arange(int(count))[None, :]]
+
+
+NUMPY = Ops("numpy", np.sin, np.cos, np.sqrt, np.exp, np.floor, np.fmin, np.fmax,
             column=lambda x: np.atleast_1d(np.asarray(x, dtype=float)).ravel(),
             hstack=_np_hstack,
             scale_rows=lambda M, c: np.asarray(c, float).reshape(-1, 1) * M,
             scale_cols=lambda M, r: M * np.asarray(r, float).reshape(1, -1),
-            mtimes=lambda a, b: a @ b)
+            mtimes=lambda a, b: a @ b, interval=_np_interval, take=_np_take)
 
 
 def _casadi_ops() -> Ops:
@@ -117,7 +144,63 @@ def _casadi_ops() -> Ops:
     def scale_cols(M, r):
         return ca.mtimes(M, ca.diag(r))
 
-    return Ops("casadi", ca.sin, ca.cos, ca.sqrt, ca.exp, column, hstack, scale_rows, scale_cols, ca.mtimes)
+    def interval(grid, x):
+        fun, grid = _lookup_function("interval", grid, 1)
+        return _per_point(column(x), lambda xp: fun(xp) if grid is None else fun(grid, xp))
+
+    def take(data, start, count):
+        fun, data = _lookup_function("take", data, int(count))
+        return _per_point(column(start), lambda sp: (fun(sp) if data is None else fun(data, sp)).T)
+
+    return Ops("casadi", ca.sin, ca.cos, ca.sqrt, ca.exp, ca.floor, ca.fmin, ca.fmax, column, hstack, scale_rows,
+               scale_cols, ca.mtimes, interval, take)
+
+
+_LOOKUPS: dict = {}
+
+
+def _lookup_function(kind: str, table: Any, count: int) -> tuple[Any, Any]:
+    """The CasADi look-up function of :class:`Ops` (``interval``, ``take``) for ``table``,
+    built once, and the table argument to call it with.  They are MX functions (SX has no
+    indexing by a symbol) that SX expressions call.  A symbolic table is an input of the
+    function, so when it is an input of the caller the compiled code reads it in place
+    (``fun(table, p)``); a numeric table is compiled into the function as one constant
+    array (``fun(p)``, the returned table is None)."""
+    import casadi as ca
+
+    numeric = not isinstance(table, (ca.SX, ca.MX))
+    values = np.asarray(ca.DM(table) if isinstance(table, ca.DM) else table, dtype=float).reshape(-1) \
+        if numeric else None
+    n = int(values.size if numeric else table.numel())
+    key = (kind, n, count, hashlib.sha256(values.tobytes()).hexdigest() if numeric else None)
+    if key not in _LOOKUPS:
+        sym, p = ca.MX.sym("table", n), ca.MX.sym("p")
+        tab = ca.MX(ca.DM(values)) if numeric else sym
+        if kind == "interval":  # the grid interval holding p, clipped to the first/last one
+            out = ca.low(tab, p, {"lookup_mode": "binary"})
+        else:  # table[p], table[p + 1], ..., table[p + count - 1]: one block copy (p must be in range)
+            out = tab.get_nz(False, ca.Slice(0, count), p)
+        ins, names = ([p], ["p"]) if numeric else ([sym, p], ["table", "p"])
+        tag = f"_{key[3][:12]}" if numeric else ""
+        _LOOKUPS[key] = ca.Function(f"{kind}_{n}_{count}{tag}", ins, [out], names, ["out"], {"never_inline": True})
+    return _LOOKUPS[key], (None if numeric else ca.vec(table))
+
+
+def _per_point(points: Any, row: Callable) -> Any:
+    """``vertcat(row(p) for p in points)``, one call per distinct point: points that are the
+    same expression (e.g. the left and right magnet at one x) share one call."""
+    import casadi as ca
+
+    done: list[tuple[Any, Any]] = []
+    rows = []
+    for i in range(points.size1()):
+        p = points[i]
+        hit = next((r for q, r in done if ca.is_equal(p, q, 64)), None)
+        if hit is None:
+            hit = row(p)
+            done.append((p, hit))
+        rows.append(hit)
+    return ca.vertcat(*rows)
 
 
 class _LazyCasadi:

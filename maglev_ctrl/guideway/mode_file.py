@@ -39,9 +39,12 @@ jumps there): a cubic spline has a piecewise-constant third derivative and follo
 jump without ringing, while a quintic spline (C^4) oscillates around it.  The price is
 the O(h^2) convergence of phi'' (O(h^4) for phi); the error against the analytic span is
 tested (tests/test_mode_file.py).  Outside [0, L) every shape is zero (as for the analytic
-spans of :mod:`.girder`).  The same splines serve the mode-provider protocol of the layout's
-modal model (:meth:`TabulatedModes.section_shapes`), in NumPy and, as a CasADi B-spline
-interpolant with exact derivatives, in the compiled kernel.
+spans of :mod:`.girder`).  One evaluator (:class:`PiecewiseCubic`) serves everything: the
+NumPy methods here and the mode-provider protocol of the layout's modal model
+(:meth:`TabulatedModes.section_shapes`) in NumPy and in the compiled kernel (CasADi).  It
+keeps scipy's piecewise coefficients, locates a point's grid interval once for all modes
+(``floor(x n / L)`` on a uniform grid, a search otherwise) and evaluates each mode's cubic
+and its derivatives by Horner's rule from the interval's coefficients.
 
 CSV layout (one file per unit, UTF-8, comma separated; ``pandas.read_csv(f, comment='#')``
 reads the shape table directly)::
@@ -91,7 +94,7 @@ import numpy as np
 from scipy.interpolate import CubicSpline
 
 from ..config.params import ParameterError
-from .modal import FAMILIES, ModeSpec
+from .modal import FAMILIES, NUMPY, ModeSpec, Ops
 
 __all__ = [
     "MODE_FAMILIES",
@@ -99,6 +102,7 @@ __all__ = [
     "UNITS",
     "ModeSpec",
     "TabulatedModes",
+    "PiecewiseCubic",
     "write_modes",
     "read_modes",
     "write_modes_csv",
@@ -141,6 +145,54 @@ class _Where:
         return f"{self.source}: mode {n + 1}, field '{name}'"
 
 
+class PiecewiseCubic:
+    """The not-a-knot cubic splines (scipy ``CubicSpline``) of the columns of a table on one
+    grid, kept as runtime data, and THE evaluator of them for every back end (:class:`Ops`).
+
+    ``data`` (a flat float array): a head, then one block per grid interval k,
+    ``[x_k, c0 (n_cols), c1 (n_cols), c2 (n_cols), c3 (n_cols)]``, the coefficients of
+    ``s(x) = c0 + c1 t + c2 t^2 + c3 t^3``, ``t = x - x_k`` (scipy's own piecewise form,
+    ``CubicSpline.c``).  On a uniform grid (``x_k = k L / n``, to 4 ulp) the head is
+    ``[n / L]`` and the interval of a point is ``floor(x n / L)``; otherwise the head is the
+    grid and the interval is searched (:meth:`Ops.interval`)."""
+
+    def __init__(self, x: np.ndarray, values: np.ndarray):
+        x = np.asarray(x, dtype=float)
+        c = CubicSpline(x, values, axis=0, bc_type="not-a-knot").c  # (4, n_int, n_cols), highest power first
+        self.n_int, self.n_cols = int(x.size - 1), int(c.shape[2])
+        k = np.arange(x.size)
+        self.uniform = bool(np.all(np.abs(x - k * (x[-1] / self.n_int)) <= 4 * np.finfo(float).eps * x[-1]))
+        head = np.array([self.n_int / x[-1]]) if self.uniform else x
+        blocks = np.concatenate([x[:-1, None], c[3], c[2], c[1], c[0]], axis=1)
+        self.head = int(head.size)
+        self.block = int(blocks.shape[1])  # 1 + 4 n_cols
+        self.data = np.concatenate([head, blocks.ravel()])
+
+    def evaluate(self, ops: Ops, x: Any, length: Any, data: Any, orders: Sequence[int]) -> dict[int, Any]:
+        """``{order: S}`` with ``S`` (n_points x n_cols) the splines of ``data`` (laid out as
+        :attr:`data`) or their x-derivative of that order (0 to 3) at the points ``x`` (an
+        ``ops.column``), which are first clamped to ``[0, length]``.  Each point's interval
+        is located once; the values of all orders share ``t`` and ``c3 t`` (Horner)."""
+        x = ops.fmin(ops.fmax(x, 0.0), length)
+        if self.uniform:
+            k = ops.fmin(ops.fmax(ops.floor(x * data[0]), 0.0), self.n_int - 1.0)
+        else:
+            k = ops.interval(data[:self.head], x)
+        rows = ops.take(data, self.head + self.block * k, self.block)
+        n = self.n_cols
+        c0, c1, c2, c3 = (rows[:, 1 + j * n:1 + (j + 1) * n] for j in range(4))
+        t = x - rows[:, 0]
+        a = ops.scale_rows(c3, t)
+        terms = {0: lambda: c0 + ops.scale_rows(c1 + ops.scale_rows(c2 + a, t), t),
+                 1: lambda: c1 + ops.scale_rows(2.0 * c2 + 3.0 * a, t),
+                 2: lambda: 2.0 * c2 + 6.0 * a,
+                 3: lambda: 6.0 * c3}
+        bad = [o for o in orders if o not in terms]
+        if bad:
+            raise ParameterError(f"spline derivative order {bad[0]!r}; expected 0, 1, 2 or 3")
+        return {o: terms[o]() for o in orders}
+
+
 @dataclass(frozen=True, eq=False)
 class TabulatedModes:
     """Modes of one guideway unit on local x in [0, length] (see the module docstring).
@@ -149,6 +201,13 @@ class TabulatedModes:
     ``lumped_fraction`` (n_modes,), ``w``, ``v``, ``theta`` and optionally ``My``, ``Mz``
     (n_x, n_modes).  Construction checks everything (``source`` names the origin in the
     messages); the mass normalisation is checked by :meth:`check_mass_normalisation`.
+
+    ``runtime_shapes`` chooses how the compiled kernel gets the spline coefficients: False
+    (default) compiles them into the kernel as constant arrays (:meth:`shape_data` is
+    empty, :meth:`structure_key` holds their hash: one build per table); True passes them
+    as runtime data (one build per structure, shared by every table of the same grid and
+    mode list).  The evaluation is the same; the kernel copies its runtime parameters on
+    every step, so with large tables the constants are the faster choice.
     """
 
     name: str
@@ -170,12 +229,16 @@ class TabulatedModes:
     My: np.ndarray | None = None
     Mz: np.ndarray | None = None
     source: str = "TabulatedModes"
+    runtime_shapes: bool = False
 
     def __post_init__(self) -> None:
         _validate(self, _Where(self.source))
-        splines = {k: CubicSpline(self.x, getattr(self, k), axis=0, bc_type="not-a-knot")
-                   for k in SHAPES + MOMENTS if getattr(self, k) is not None}
-        object.__setattr__(self, "_splines", splines)
+        stack = np.stack([self.w, self.v, self.theta])
+        cols = tuple((c, i) for c in range(3) for i in range(self.n_modes) if np.any(stack[c, :, i]))
+        object.__setattr__(self, "_shape_cols", cols)  # the columns that are not identically zero
+        object.__setattr__(self, "_shapes", PiecewiseCubic(self.x, np.column_stack([stack[c, :, i] for c, i in cols])))
+        if self.My is not None:
+            object.__setattr__(self, "_moments", PiecewiseCubic(self.x, np.hstack([self.My, self.Mz])))
 
     # ------------------------------------------------------------ evaluation
     @property
@@ -188,17 +251,22 @@ class TabulatedModes:
             raise ParameterError(f"mode family {family!r} is unknown; expected one of {MODE_FAMILIES}")
         return np.array([i for i, f in enumerate(self.family) if f == family], dtype=int)
 
-    def _eval(self, key: str, x: Any, nu: int) -> np.ndarray:
-        xx = np.atleast_1d(np.asarray(x, dtype=float)).ravel()
-        on = ((xx >= 0.0) & (xx < self.length))[:, None]
-        return self._splines[key](np.clip(xx, 0.0, self.length), nu) * on
+    def _stacked_shapes(self, x: np.ndarray, nu: int) -> np.ndarray:
+        """(3, len(x), n_modes): w, v, theta (or their nu-th derivative) at local x, unmasked."""
+        vals = self._shapes.evaluate(NUMPY, x, self.length, self._shapes.data, (nu,))[nu]
+        out = np.zeros((3, x.size, self.n_modes))
+        for j, (c, i) in enumerate(self._shape_cols):
+            out[c, :, i] = vals[:, j]
+        return out
 
     def shapes(self, x: Any, nu: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(w, v, theta) of all modes at local ``x`` (or their ``nu``-th x-derivative,
-        nu = 0, 1, 2), each (len(x), n_modes); zero outside [0, length)."""
+        nu = 0, 1, 2, 3), each (len(x), n_modes); zero outside [0, length)."""
         if nu not in (0, 1, 2, 3):
             raise ParameterError(f"derivative order {nu!r}; expected 0, 1, 2 or 3")
-        return self._eval("w", x, nu), self._eval("v", x, nu), self._eval("theta", x, nu)
+        xx = np.atleast_1d(np.asarray(x, dtype=float)).ravel()
+        out = self._stacked_shapes(xx, nu) * ((xx >= 0.0) & (xx < self.length))[None, :, None]
+        return out[0], out[1], out[2]
 
     def rail_shapes(self, x: Any, e_y: float, nu: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Vertical (down) and lateral (+y) motion per unit modal coordinate of the rail point
@@ -213,7 +281,10 @@ class TabulatedModes:
         if self.My is None:
             raise ParameterError(f"{self.source}: no bending-moment recovery (My_n, Mz_n) in these modes; expected "
                                  f"modes built with moments (the FE provider writes them)")
-        return self._eval("My", x, 0), self._eval("Mz", x, 0)
+        xx = np.atleast_1d(np.asarray(x, dtype=float)).ravel()
+        vals = self._moments.evaluate(NUMPY, xx, self.length, self._moments.data, (0,))[0]
+        vals = vals * ((xx >= 0.0) & (xx < self.length))[:, None]
+        return vals[:, :self.n_modes], vals[:, self.n_modes:]
 
     def modal_mass(self) -> np.ndarray:
         """integral (mu (w^2 + v^2) + I_theta theta^2) dx + lumped_fraction for every mode,
@@ -221,7 +292,7 @@ class TabulatedModes:
         a, b = self.x[:-1], self.x[1:]
         pts = (0.5 * (b - a)[:, None] * (_GAUSS_T[None, :] + 1.0) + a[:, None]).ravel()
         wts = (0.5 * (b - a)[:, None] * _GAUSS_W[None, :]).ravel()
-        w, v, th = (self._splines[k](pts) for k in SHAPES)
+        w, v, th = self._stacked_shapes(pts, 0)
         dens = self.mass_per_length * (w ** 2 + v ** 2) + self.torsional_inertia_per_length * th ** 2
         return wts @ dens + self.lumped_fraction
 
@@ -258,31 +329,33 @@ class TabulatedModes:
         return tuple(out)
 
     def shape_data(self) -> np.ndarray:
-        """Runtime data of the shapes: the tabulated w, v, theta (grid point by grid point,
-        mode by mode, C order of the (3, n_x, n_modes) stack)."""
-        return np.stack([self.w, self.v, self.theta]).ravel()
+        """Runtime data of the shapes: with ``runtime_shapes`` the piecewise-cubic
+        coefficients of the not-a-knot splines of the columns of w, v, theta that are not
+        identically zero (:class:`PiecewiseCubic`; the columns are in
+        :meth:`structure_key`), otherwise empty (the coefficients are constants)."""
+        return self._shapes.data.copy() if self.runtime_shapes else np.zeros(0)
 
     def section_shapes(self, ops: Any, xi: Any, length: Any, data: Any, specs: Sequence["ModeSpec"],
                        orders: Sequence[int]) -> dict[int, tuple[list, list, list]]:
         """Section shapes of ``specs`` (a subset of :meth:`mode_specs`) and their
         xi-derivatives of ``orders`` at local ``xi``, unmasked, as lists per component (the
-        mode-provider protocol).  NumPy back end (``ops.name == 'numpy'``): the cubic splines
-        of ``data``.  CasADi back end: the same not-a-knot cubic splines as a CasADi
-        ``interpolant('bspline')`` of this unit's tabulated values, which it embeds as
-        constants (``data`` is not read there; :meth:`structure_key` holds a hash of the
-        values), with exact first and second derivatives; identical to the NumPy splines to
-        round-off."""
+        mode-provider protocol).  One evaluator for every back end: the splines of
+        ``data`` (:meth:`shape_data`; when that is empty, this unit's own coefficients as
+        constants) by :meth:`PiecewiseCubic.evaluate`, which
+        locates each point's grid interval once for all modes and evaluates every mode's
+        cubic and its derivatives from the interval's coefficients.  A column that is
+        identically zero in the table is ``None`` (part of the structure, not of the data)."""
         idx = self._spec_columns(specs)
-        nonzero = [[bool(np.any(getattr(self, k)[:, i])) for i in idx] for k in SHAPES]
-        if getattr(ops, "name", None) == "casadi":
-            cols = self._casadi_columns(ops.column(xi), idx, orders)
-        elif getattr(ops, "name", None) == "numpy":
-            cols = self._numpy_columns(xi, data, idx, orders)
-        else:
-            raise ParameterError(f"{self.source}: unknown shape back end {getattr(ops, 'name', ops)!r}; expected "
-                                 f"'numpy' or 'casadi'")
-        return {o: tuple([cols[o][c][j] if nonzero[c][j] else None for j in range(len(idx))] for c in range(3))
-                for o in orders}
+        if not self.runtime_shapes and (data.numel() if hasattr(data, "numel") else np.size(data)) == 0:
+            data = self._shapes.data  # numeric: compiled in as constants
+        vals = self._shapes.evaluate(ops, ops.column(xi), length, data, tuple(orders))
+        col = {ci: j for j, ci in enumerate(self._shape_cols)}
+
+        def column(o: int, c: int, i: int) -> Any:
+            j = col.get((c, i))
+            return None if j is None else vals[o][:, j]
+
+        return {o: tuple([column(o, c, i) for i in idx] for c in range(3)) for o in orders}
 
     def _spec_columns(self, specs: Sequence["ModeSpec"]) -> list[int]:
         cols = {(sp.family, sp.label): j for j, sp in enumerate(self.mode_specs())}
@@ -292,57 +365,17 @@ class TabulatedModes:
             raise ParameterError(f"{self.source}: mode {exc.args[0]!r} is not one of these modes; expected specs "
                                  f"from mode_specs()") from None
 
-    def _numpy_columns(self, xi: Any, data: Any, idx: list[int], orders: Sequence[int]) -> dict[int, list]:
-        data = np.asarray(data, dtype=float).reshape(3, self.x.size, self.n_modes)
-        if np.array_equal(data, np.stack([self.w, self.v, self.theta])):
-            splines = [self._splines[k] for k in SHAPES]
-        else:
-            splines = [CubicSpline(self.x, d, axis=0, bc_type="not-a-knot") for d in data]
-        xx = np.atleast_1d(np.asarray(xi, dtype=float)).ravel()
-        return {o: [[v[:, i] for i in idx] for v in (sp(xx, o) for sp in splines)] for o in orders}
-
-    def _casadi_functions(self) -> tuple[list[Any], dict[tuple[int, int], int]]:
-        """One CasADi function per derivative order (0, 1, 2) of the splines of the columns
-        that are not identically zero, and the map (component, mode) -> output row."""
-        import casadi as ca
-
-        cached = self.__dict__.get("_casadi_functions_cache")
-        if cached is None:
-            stack = np.stack([self.w, self.v, self.theta])
-            cols = [(c, i) for c in range(3) for i in range(self.n_modes) if np.any(stack[c, :, i])]
-            values = np.column_stack([stack[c, :, i] for c, i in cols])
-            f = ca.interpolant(f"modes_{abs(hash(self.structure_key())) % 10 ** 8}", "bspline", [self.x],
-                               values.ravel(order="C"))
-            xs = ca.SX.sym("xi")
-            y = f(xs)
-            d1 = ca.jacobian(y, xs)
-            fns = [ca.Function(f"tabulated_shapes_d{o}", [xs], [e]) for o, e in enumerate((y, d1, ca.jacobian(d1, xs)))]
-            cached = (fns, {ci: r for r, ci in enumerate(cols)})
-            object.__setattr__(self, "_casadi_functions_cache", cached)
-        return cached
-
-    def _casadi_columns(self, xi: Any, idx: list[int], orders: Sequence[int]) -> dict[int, list]:
-        """Only the asked orders are evaluated, only for the columns that are not zero (a
-        zero column gives 0; section_shapes reports it as None)."""
-        import casadi as ca
-
-        fns, row = self._casadi_functions()
-        out = {}
-        for o in orders:
-            pts = [fns[o](xi[p]) for p in range(xi.size1())]
-            out[o] = [[ca.vertcat(*[pt[row[(c, i)]] for pt in pts]) if (c, i) in row else ca.DM.zeros(xi.size1(), 1)
-                       for i in idx] for c in range(3)]
-        return out
-
     def stiffness(self) -> dict[str, float]:
         """Section stiffnesses (N m^2) for moment and torque recovery."""
         return {"EI_y": self.EI_y, "EI_z": self.EI_z, "GJ": self.GJ}
 
     def structure_key(self) -> tuple:
-        """What the shape code depends on: the grid, the mode list and (the CasADi back end
-        embeds them) a hash of the tabulated shape values."""
-        digest = hashlib.sha256(self.x.tobytes() + self.shape_data().tobytes()).hexdigest()[:16]
-        return ("tabulated", self.x.size, self.family, digest)
+        """What the compiled shape code depends on: the grid size and kind (uniform or not),
+        the mode list and the columns that are not identically zero; the shape values are
+        runtime data (:meth:`shape_data`), so modes of the same structure share the code,
+        unless they are compiled in (``runtime_shapes`` False: a hash of the coefficients)."""
+        baked = None if self.runtime_shapes else hashlib.sha256(self._shapes.data.tobytes()).hexdigest()[:20]
+        return ("tabulated", self.x.size, self._shapes.uniform, self.family, self._shape_cols, baked)
 
     # ------------------------------------------------------------ construction
     @classmethod
@@ -613,7 +646,7 @@ def read_modes_csv(path: str | Path, mass_tol: float) -> TabulatedModes:
 def _checked(fields: dict[str, Any], at: _Where, mass_tol: float) -> TabulatedModes:
     """Validate with file locations, then build and check the mass normalisation."""
     probe = object.__new__(TabulatedModes)
-    for k, val in {**{"My": None, "Mz": None}, **fields, "source": at.source}.items():
+    for k, val in {**{"My": None, "Mz": None, "runtime_shapes": False}, **fields, "source": at.source}.items():
         object.__setattr__(probe, k, val)
     _validate(probe, at)
     modes = TabulatedModes(**{k: getattr(probe, k) for k in TabulatedModes.__dataclass_fields__})
