@@ -12,52 +12,101 @@ replaced:
    60 modes (20 per family), layout.units = [{type = "continuous", ...}].
 
 The figure is the median wall time of ``Simulation.run()`` after the compiled code is built
-(``timing['run_s']``: the integration, without building/compiling).  The continuous unit's
-layout is 50 m longer, so its coupled phase lasts 50 m / V longer: the per-step cost of the
-coupled phase is printed too.  Target (issue 13): the run ratio < 2.
+(``timing['run_s']``: the integration, without building/compiling).  The timed runs of the
+two cases alternate, so a change of the machine's load hits both alike.  The continuous
+unit's layout is 50 m longer, so its coupled phase lasts 50 m / V longer: the per-step cost
+of the coupled phase is printed too, and the split of each run into its compiled coupled
+steps (the compiled chunk timed alone, per step, times the steps it runs, padding
+included) and the rest (ground steps, inputs, recording), from which follows the coupled
+step the continuous unit may cost for the run ratio to stay below 2.  Target (issue 13):
+the run ratio < 2.
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import time
+
+import numpy as np
 
 from maglev_ctrl.config.load import load_config
+from maglev_ctrl.simulation.run_loop import CHUNK
 from maglev_ctrl.simulation.simulate import Simulation
 
 CONTINUOUS = {"type": "continuous", "spans": [25.0, 25.0, 25.0], "elements_per_span": 40,
               "n_modes": {"vertical": 20, "lateral": 20, "torsion": 20}}
 
 
-def measure(overrides: dict, repeat: int) -> tuple[float, float, int, int]:
-    """(median run_s, build_s of the first run, girder modes, coupled steps)."""
-    cfg = load_config(None, overrides=overrides)
-    runs, build = [], float("nan")
-    for i in range(repeat + 1):
-        sim = Simulation(cfg.scenario, cfg.params)
-        res = sim.run()
-        if i == 0:
-            build = res.timing["build_s"]  # first run: includes compiling when not cached
-        else:
-            runs.append(res.timing["run_s"])
-    coupled = sum(seg.n1 - seg.n0 for seg in sim.plan.timeline.segments)
-    return statistics.median(runs), build, sim.modes.n_modes, coupled
+class Case:
+    """One benchmark case: its built simulation, timed runs and the compiled step alone."""
+
+    def __init__(self, name: str, overrides: dict):
+        self.name = name
+        self.cfg = load_config(None, overrides=overrides)
+        res = self._sim().run()  # builds (or loads) the compiled code
+        self.build_s = res.timing["build_s"]
+        self.runs: list[float] = []
+        self.steps = sum(seg.n1 - seg.n0 for seg in self.sim.plan.timeline.segments)
+        self.calls = sum(-(-len(self.sim.plan.timeline.substeps(s.n0, s.n1, s.active)[0]) // CHUNK)
+                         for s in self.sim.plan.timeline.segments)
+
+    def _sim(self) -> Simulation:
+        self.sim = Simulation(self.cfg.scenario, self.cfg.params)
+        return self.sim
+
+    def run(self) -> None:
+        self.runs.append(self._sim().run().timing["run_s"])
+
+    def chunk_step_s(self, repeat: int) -> float:
+        """Median wall time per step of one compiled chunk call (CHUNK steps) on the span."""
+        cm = self.sim.coupled_model()
+        chunk = cm.chunk(CHUNK)
+        sc = self.cfg.scenario
+        x0 = float(self.sim.plan.X0[0])
+        P = cm.parameter_vector(sc.speed, [x0] + [-1e7] * (cm.n_vehicles - 1), self.sim.modal_parameters)
+        t_on = (self.sim.plan.layout.span_starts[0] + 10.0 - x0) / sc.speed  # on the span
+        nu = cm.nu * cm.n_vehicles
+        U = np.zeros((nu, CHUNK))
+        args = (np.zeros(cm.n_state), t_on + sc.dt_s * np.arange(CHUNK)[None, :], np.full((1, CHUNK), sc.dt_s),
+                U, U, U, P)
+        times = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            chunk(*args)
+            times.append(time.perf_counter() - t0)
+        return statistics.median(times) / CHUNK
+
+    @property
+    def run_s(self) -> float:
+        return statistics.median(self.runs)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="timed runs per case after the first (default 3)")
     args = ap.parse_args()
-    simple = measure({}, args.repeat)
-    cont = measure({"scenario.layout.units": [CONTINUOUS]}, args.repeat)
-    for name, (run_s, build_s, n, steps) in (("simple span, analytic", simple), ("3-span continuous, FE", cont)):
-        print(f"{name:<24} {n:3d} modes  run {run_s:7.3f} s (median of {args.repeat})  first build {build_s:6.1f} s"
-              f"  coupled steps {steps}")
-    print(f"run ratio continuous(60 modes) / simple(30 modes) = {cont[0] / simple[0]:.2f} (target < 2)")
+    cases = [Case("simple span, analytic", {}), Case("3-span continuous, FE", {"scenario.layout.units": [CONTINUOUS]})]
+    for _ in range(args.repeat):
+        for c in cases:
+            c.run()
+    simple, cont = cases
+    step = {c.name: c.chunk_step_s(5 * args.repeat) for c in cases}
+    for c in cases:
+        coupled = step[c.name] * c.calls * CHUNK
+        print(f"{c.name:<24} {c.sim.modes.n_modes:3d} modes  run {c.run_s:7.3f} s (median of {args.repeat})  "
+              f"first build {c.build_s:6.1f} s  coupled steps {c.steps} ({c.calls} chunks of {CHUNK})  "
+              f"compiled step {1e3 * step[c.name]:.3f} ms: coupled {coupled:.3f} s + rest {c.run_s - coupled:.3f} s")
+    print(f"run ratio continuous(60 modes) / simple(30 modes) = {cont.run_s / simple.run_s:.2f} (target < 2)")
     # the 75 m unit is coupled 2.4 times as many steps as the 25 m span; the ground steps
     # (cheap, exact RK4 map) are counted in both run times, so this ratio is an upper bound
-    print(f"per coupled step: {cont[0] / cont[3] / (simple[0] / simple[3]):.2f} "
-          f"({1e3 * cont[0] / cont[3]:.2f} ms against {1e3 * simple[0] / simple[3]:.2f} ms)")
+    print(f"per coupled step: {cont.run_s / cont.steps / (simple.run_s / simple.steps):.2f} "
+          f"({1e3 * cont.run_s / cont.steps:.2f} ms against {1e3 * simple.run_s / simple.steps:.2f} ms)")
+    # run_c = rest_c + n_c t_c < 2 run_s  <=>  t_c < (2 run_s - rest_c) / n_c
+    n_c = cont.calls * CHUNK
+    allowed = (2 * simple.run_s - (cont.run_s - step[cont.name] * n_c)) / n_c
+    print(f"compiled step ratio: {step[cont.name] / step[simple.name]:.2f}; a run ratio < 2 allows the continuous "
+          f"unit's compiled step up to {1e3 * allowed:.3f} ms ({allowed / step[simple.name]:.2f} x the simple span's)")
 
 
 if __name__ == "__main__":

@@ -364,3 +364,29 @@ def test_tabulated_span_in_the_modal_model_matches_the_analytic_provider(g):
     got = np.array(ca.Function("f", [xs], [rc[2][0]])(xx))
     ref = b.shapes(modal.NUMPY, xx, orders=(2,))[2][0]
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-9 * np.max(np.abs(rb[2][0])))  # round-off of the fits
+
+
+@pytest.mark.slow
+def test_runtime_and_compiled_in_coefficients_give_the_identical_run(g):
+    """A two-span girder's FE modes (20 + 25 m, non-uniform grid, vertical and torsion
+    modes) under the 2D vehicle: the run with the spline coefficients as runtime data and
+    the run with them compiled in as constants agree bit for bit (the same evaluator and
+    the same operations on the same numbers), in the compiled kernel."""
+    from maglev_ctrl.config.load import load_config
+    from maglev_ctrl.guideway.fe_beam import FEUnit, fe_modes
+    from maglev_ctrl.guideway.layout import Ground, Layout, Span
+    from maglev_ctrl.simulation.simulate import Simulation
+
+    cfg = load_config(None, overrides={"scenario.model": "2d"})
+    modes = fe_modes(FEUnit(g, (20.0, 25.0), elements_per_span=20, n_modes={"vertical": 6, "lateral": 0,
+                                                                             "torsion": 2}))
+    runs = []
+    for runtime in (False, True):
+        unit = dataclasses.replace(modes, runtime_shapes=runtime)
+        layout = Layout([Ground(30.0), Span(unit, (20.0, 25.0)), Ground(10.0)])
+        runs.append(Simulation(cfg.scenario, cfg.params, layout=layout).run())
+    a, b = runs
+    assert np.max(np.abs(a["span1.c1.deflection"])) > 1e-4
+    assert set(a.channels) == set(b.channels)
+    for name in a.channels:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
