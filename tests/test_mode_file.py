@@ -111,15 +111,18 @@ def test_spline_evaluator_is_scipys_cubic_spline(g, spans):
 
 
 @pytest.mark.parametrize("runtime", [False, True])
-def test_casadi_back_end_is_the_numpy_spline(g, runtime):
+@pytest.mark.parametrize("spans", [(20.0, 25.0), (22.5, 22.5)])
+def test_casadi_back_end_is_the_numpy_spline(g, runtime, spans):
     """The CasADi evaluation (compiled-kernel path) of a continuous girder's FE modes equals
     the NumPy evaluation, values and both derivatives, to 1e-14 of the peak (the same
-    operations), with the coefficients compiled in as constants or passed as runtime data;
-    the columns that are zero in the table are None in both."""
+    operations), with the coefficients compiled in as constants or passed as runtime data,
+    on a non-uniform and a uniform grid; the columns that are zero in the table are None in
+    both."""
     ca = pytest.importorskip("casadi")
     from maglev_ctrl.guideway.modal import CASADI
 
-    m = dataclasses.replace(_fe_modes(g), runtime_shapes=runtime)
+    m = dataclasses.replace(_fe_modes(g, spans), runtime_shapes=runtime)
+    assert m._shapes.uniform == (spans[0] == spans[1])
     specs = m.mode_specs(("vertical", "lateral", "torsion"))[::2]
     xi_sym = ca.SX.sym("xi", 5)
     data = m.shape_data()
