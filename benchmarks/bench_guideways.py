@@ -47,6 +47,7 @@ class Case:
         res = self._sim().run()  # builds (or loads) the compiled code
         self.build_s = res.timing["build_s"]
         self.runs: list[float] = []
+        self.cpu: list[float] = []
         self.steps = sum(seg.n1 - seg.n0 for seg in self.sim.plan.timeline.segments)
         self.calls = sum(-(-len(self.sim.plan.timeline.substeps(s.n0, s.n1, s.active)[0]) // CHUNK)
                          for s in self.sim.plan.timeline.segments)
@@ -56,7 +57,10 @@ class Case:
         return self.sim
 
     def run(self) -> None:
-        self.runs.append(self._sim().run().timing["run_s"])
+        sim = self._sim()
+        c0 = time.process_time()
+        self.runs.append(sim.run().timing["run_s"])
+        self.cpu.append(time.process_time() - c0)
 
     def chunk_step_s(self, repeat: int) -> float:
         """Median wall time per step of one compiled chunk call (CHUNK steps) on the span."""
@@ -98,6 +102,10 @@ def main() -> None:
               f"first build {c.build_s:6.1f} s  coupled steps {c.steps} ({c.calls} chunks of {CHUNK})  "
               f"compiled step {1e3 * step[c.name]:.3f} ms: coupled {coupled:.3f} s + rest {c.run_s - coupled:.3f} s")
     print(f"run ratio continuous(60 modes) / simple(30 modes) = {cont.run_s / simple.run_s:.2f} (target < 2)")
+    cpu = statistics.median(cont.cpu) / statistics.median(simple.cpu)
+    print(f"  in process CPU time of the whole run() (assembling the result included; less sensitive to a "
+          f"loaded machine): {cpu:.2f} "
+          f"({statistics.median(cont.cpu):.3f} s against {statistics.median(simple.cpu):.3f} s)")
     # the 75 m unit is coupled 2.4 times as many steps as the 25 m span; the ground steps
     # (cheap, exact RK4 map) are counted in both run times, so this ratio is an upper bound
     print(f"per coupled step: {cont.run_s / cont.steps / (simple.run_s / simple.steps):.2f} "

@@ -107,9 +107,10 @@ def _np_interval(grid: Any, x: Any) -> np.ndarray:
 
 
 def _np_take(data: Any, start: Any, count: int) -> np.ndarray:
-    data = np.asarray(data, dtype=float).reshape(-1)
+    data = np.ascontiguousarray(data, dtype=float).reshape(-1)
     first = np.asarray(start, dtype=float).reshape(-1).astype(np.intp)
-    return data[first[:, None] + np.arange(int(count))[None, :]]
+    # rows of the overlapping windows data[i:i + count] (a view), picked by start
+    return np.lib.stride_tricks.sliding_window_view(data, int(count))[first]
 
 
 NUMPY = Ops("numpy", np.sin, np.cos, np.sqrt, np.exp, np.floor, np.fmin, np.fmax,
