@@ -67,13 +67,14 @@ class Ops:
     (n_points x n_modes) matrix, ``None`` standing for an identically zero column;
     ``scale_rows(M, col)`` and ``scale_cols(M, row)``; ``mtimes``.
 
-    Table look-up, for shape definitions that read tabulated runtime data: ``interval(grid,
-    x)`` the index k of the grid interval ``grid[k] <= x < grid[k+1]`` of every point
-    (clipped to the first and last interval; ``grid`` ascending); ``take(data, start,
-    count)`` for every point p the ``count`` consecutive entries ``data[start_p ...]`` as
-    one row, an (n_points x count) matrix.  ``start`` must hold integers (as floats) with
-    ``0 <= start_p <= len(data) - count``.  In CasADi both are calls of small compiled
-    look-up functions, one per point, so ``data`` stays a runtime input."""
+    Table look-up, for shape definitions that read tables: ``interval(grid, x)`` the index
+    k of the grid interval ``grid[k] <= x < grid[k+1]`` of every point (clipped to the first
+    and last interval; ``grid`` ascending); ``take(data, start, count)`` for every point p
+    the ``count`` consecutive entries ``data[start_p ...]`` as one row, an (n_points x
+    count) matrix.  ``start`` must hold integers (as floats) with ``0 <= start_p <=
+    len(data) - count`` (CasADi does not check it).  In CasADi both are calls of small
+    look-up functions, one per distinct point; a symbolic table (runtime data) is read in
+    place, a numeric one is compiled in as a constant array."""
 
     name: str
     sin: Callable
