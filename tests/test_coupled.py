@@ -164,3 +164,21 @@ def test_cli_on_guideway_json_and_bad_positions(tmp_path):
     row = doc["girder_modes"][0]
     assert row["label"] == "span1 vertical 1" and math.isclose(row["zeta_structural"], 0.02)
     assert main(["stability", "--on-guideway", "--positions", "0:25", "--quiet"]) == 2
+
+
+def test_coupled_matrix_on_a_tabulated_unit_is_the_kernel_jacobian(few, m3):
+    """A continuous FE unit (tabulated shapes read through look-up calls): the coupled model
+    builds, and its A equals the exact Jacobian of the simulation's right-hand side."""
+    unit = {"type": "continuous", "spans": [25.0, 25.0], "elements_per_span": 20,
+            "n_modes": {"vertical": 3, "lateral": 2, "torsion": 2}}
+    sc = default_scenario().replace(model="3d", units=(unit,))
+    cm = gs.on_guideway_model(sc, few, [31.0], 20.0, model=m3)
+    kern = CoupledModel(m3, 1, cm.modes, few["guideway.torsion_coupling"], ())
+    P = kern.parameter_vector(20.0, list(cm.positions), cm.modes.runtime_parameters())
+    X = ca.MX.sym("X", kern.n_state)
+    J = ca.Function("J", [X], [ca.jacobian(kern.rhs(X, 0.0, np.zeros(m3.n_inputs), P), X)])
+    A_kernel = np.asarray(J(np.zeros(kern.n_state)))
+    A = cm.linearize()[0]
+    nx = m3.n_states
+    assert np.any(A[:nx, nx:] != 0)
+    assert np.max(np.abs(A - A_kernel)) <= 1e-9 * np.max(np.abs(A_kernel))

@@ -73,8 +73,13 @@ def _rows_function(model: VehicleModel, modes: ModalModel, torsion_coupling: str
     if iface.lateral:
         disp[iface.in_mag_y.tolist()] = ry_m
     acc[iface.in_sen_zdd.tolist()] = rzdd_s
-    outs = [ca.jacobian(disp, q), ca.jacobian(disp, qd), ca.jacobian(acc, q), ca.jacobian(acc, qd),
-            ca.jacobian(acc, qdd), load_z, load_y]
+    jacs = [ca.jacobian(disp, q), ca.jacobian(disp, qd), ca.jacobian(acc, q), ca.jacobian(acc, qd),
+            ca.jacobian(acc, qdd)]
+    # the rows are linear in the modal coordinates, so their Jacobians do not depend on them;
+    # through the look-up calls of tabulated shapes the derivative graph still names them in
+    # terms that vanish identically, which setting them to zero removes exactly
+    zero = [ca.SX.zeros(v.shape) for v in (q, qd, qdd)]
+    outs = ca.substitute(jacs, [q, qd, qdd], zero) + [load_z, load_y]
     fun = ca.Function("coupled_rows", [Xc, V, prm["start"], prm["length"], prm["H_g"], prm["shape_data"]], outs,
                       ["Xc", "V", "start", "length", "H_g", "shape_data"],
                       ["Rq", "Rqd", "Aq", "Aqd", "Aqdd", "load_z", "load_y"])
