@@ -90,25 +90,31 @@ class EMSConstants:
         )
 
 
-def controller_matrices(p: Params) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def controller_matrices(p: Params, values: dict | None = None) -> tuple:
     """UTM observer (Eq. 28) and voltage law (Eq. 27) of one loop.
 
     Returns ``(A_s, L_s, c, k1)`` with ``xhat' = A_s xhat + L_s [gap'', gap]`` and
-    ``dv = k1 gap'' + c . xhat``.  ``L_s`` is the 5x2 reading of erratum 1.
+    ``dv = k1 gap'' + c . xhat``.  ``L_s`` is the 5x2 reading of erratum 1.  ``values``
+    replaces constants of the ``[controller]`` section by name (``{"T1": ..., "k4": ...}``);
+    with CasADi symbols among them the four are CasADi matrices of those symbols (the
+    exact controller as a function of its constants, for the redesign), else numpy arrays.
     """
-    c = p.section("controller")
+    c = {**p.section("controller"), **(values or {})}
     T1, T2, T3, T4, T5 = (c[f"T{i}"] for i in range(1, 6))
     V1, V2, V3 = c["V1"], c["V2"], c["V3"]
     k1, k2, k3, k4, k5 = (c[f"k{i}"] for i in range(1, 6))
-    A_s = np.array([
+    symbolic = any(isinstance(v, (ca.SX, ca.MX)) for v in (values or {}).values())
+    mat = (lambda rows: ca.vertcat(*[ca.horzcat(*r) for r in rows])) if symbolic else np.array  # noqa: E731
+    A_s = mat([
         [0, 1 / T3, 0, -1 / T3, 0],
         [-1 / T1, -V1 / T3, 0, V1 / T1, 0],
         [0, 1 / T2, -V2 / T2, 0, V2 / T2],
         [0, 0, 0, -V3 / T4, -1 / T4],
         [0, 0, 0, 1 / T5, 0],
     ])
-    L_s = np.array([[0, 0], [1 / T1, 0], [0, 0], [0, 1 / T4], [0, 0]])
-    cvec = np.array([-k1, -k1 * V1 + k2, k3, k1 * V1 + k4, k5])
+    L_s = mat([[0, 0], [1 / T1, 0], [0, 0], [0, 1 / T4], [0, 0]])
+    cvec = mat([[-k1, -k1 * V1 + k2, k3, k1 * V1 + k4, k5]]).T if symbolic else \
+        np.array([-k1, -k1 * V1 + k2, k3, k1 * V1 + k4, k5])
     return A_s, L_s, cvec, k1
 
 
