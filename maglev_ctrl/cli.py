@@ -423,7 +423,8 @@ def cmd_redesign(args) -> int:
 
     if args.out:
         check_output_file(args.out)
-    p = _config(args).params
+    cfg = _config(args)
+    p = cfg.params
     gains = options.parse_gains(args.gains)
     if args.place:
         targets = options.parse_place(args.place, gains)
@@ -434,16 +435,19 @@ def cmd_redesign(args) -> int:
         text = "\n".join(f"{k}: {v}" for k, v in doc.items())
     else:
         spec = options.redesign_spec(args.model, args.grade, args.gains, args.speeds, args.objective,
-                                     args.constraint, args.factor_bounds, args.plates)
+                                     args.constraint, args.factor_bounds, args.plates, args.observer,
+                                     args.observer_bounds, args.guideway_positions, args.guideway)
         bar = _Progress(_progress_enabled(args), f"redesign, IPOPT iterations (at most {rd.MAX_ITER} per solve)",
                         total=rd.MAX_ITER, unit="it")
         try:
-            res = rd.redesign(spec, p, on_iteration=lambda k, f: bar.step(f"objective {f:.6g}"))
+            res = rd.redesign(spec, p, on_iteration=lambda k, f: bar.step(f"objective {f:.6g}"),
+                              scenario=cfg.scenario)
         finally:
             bar.close()
         doc = {"status": res.status, "gains_before": res.gains_before, "gains_after": res.gains_after,
                "objective_before": res.objective_before, "objective_after": res.objective_after,
-               "active_constraints": list(res.active_constraints), "table": res.table}
+               "active_constraints": list(res.active_constraints), "active": [a.to_dict() for a in res.active],
+               "table": res.table}
         text = _redesign_text(res)
     if not args.json:
         print(text)  # printed before any file is written: a failed write loses nothing
@@ -465,7 +469,9 @@ def cmd_redesign(args) -> int:
 
 def _redesign_text(res) -> str:
     lines = [f"objective {res.objective_before:.4g} -> {res.objective_after:.4g} ({res.status})",
-             "active constraints: " + ("; ".join(res.active_constraints) or "none")]
+             "active constraints and bounds: " + ("none" if not res.active else "")]
+    lines += [f"  {a.name}: value {a.value:.6g}, limit {a.limit:.6g}, multiplier {a.multiplier:.4g} (objective "
+              f"-{a.objective_per_unit:.4g} per unit relaxed)" for a in res.active]
     w = max(len(k) for k in res.table)
     lines.append(f"{'':<{w}}  {'before':>12}  {'after':>12}")
     lines += [f"{k:<{w}}  {v['before']:>12.5g}  {v['after']:>12.5g}" for k, v in res.table.items()]
@@ -576,9 +582,23 @@ def _parser_redesign(sub) -> None:
                     help="weights of the normalised mean squares (default acc=1,gap=1,current=0.2)")
     sp.add_argument("--constraint", action="append", default=[], metavar="NAME=VALUE",
                     help="sigma_min=1/s (default 0.05), ms_max (single-loop sensitivity peak, default 1.6), "
-                         "current_rms_max_A (default none)")
+                         "current_rms_max_A and voltage_rms_max_V (RMS budget, mean over the loops; default "
+                         "none), guideway_sigma_min=1/s and guideway_zeta_min (the vehicle at standstill on the "
+                         "guideway: spectral abscissa <= -sigma, every girder mode's damping >= zeta; default none). "
+                         "Every model has the loop delay controller.loop_delay_s (--set) as its Pade filter")
     sp.add_argument("--factor-bounds", metavar="LO,HI", help="each gain within [LO, HI] x its start value "
                                                              "(default 0.25,4)")
+    sp.add_argument("--observer", default="", metavar="T1,...,V3",
+                    help="observer constants to optimise as well (among T1..T5, V1..V3; default none)")
+    sp.add_argument("--observer-bounds", metavar="LO,HI", help="each observer constant within [LO, HI] x its "
+                                                               "start value (default 0.5,2)")
+    sp.add_argument("--guideway-positions", metavar="A:B:N", default=None,
+                    help="vehicle centres (m from the first span's start) where the guideway constraints hold: "
+                         "A:B:N or a comma list (default: 5 from the first span's entry to its exit); write "
+                         "--guideway-positions=A:B:N when A is negative")
+    sp.add_argument("--guideway", action="append", default=[], metavar="SCENARIO.toml",
+                    help="a further scenario whose layout the guideway constraints hold on (repeatable; the "
+                         "base case, with --set scenario.* keys, is always one unless it has a rigid track)")
     sp.add_argument("--place", action="append", default=[], metavar="F_HZ:DAMPING",
                     help="classical route instead of the optimisation: move the single loop's nearest pole pair "
                          "to this frequency and damping (repeatable)")

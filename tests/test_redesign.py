@@ -21,7 +21,8 @@ from maglev_ctrl.analysis.random_response import random_response
 from maglev_ctrl.design import redesign as rd
 from maglev_ctrl.design.options import parse_factor_bounds, parse_gains
 from maglev_ctrl.design.options import redesign_spec
-from maglev_ctrl.design.redesign import (RedesignSpec, _Rightmost, affine_gain_model, objective_mean_squares,
+from maglev_ctrl.design.eigen import RightmostEigenvalues
+from maglev_ctrl.design.redesign import (RedesignSpec, affine_gain_model, objective_mean_squares,
                                          place_loop_poles, redesign, target_pole)
 from maglev_ctrl.vehicle.model import build_vehicle
 
@@ -50,7 +51,7 @@ def test_eigenvalue_derivatives():
     rng = np.random.default_rng(3)
     A0 = rng.normal(size=(6, 6)) - 3 * np.eye(6)
     dA = [rng.normal(size=(6, 6)) for _ in range(2)]
-    f = _Rightmost("r", A0, dA, 3)
+    f = RightmostEigenvalues("r", A0, dA, 3)
     s = ca.MX.sym("s", 2)
     J = ca.Function("J", [s], [ca.jacobian(f(s), s)])
     s0 = np.array([0.3, -0.2])
@@ -92,7 +93,11 @@ def test_redesign_improves_and_constraints_hold_independently(result):
 # The shared 2D redesign as solved by the per-channel objective (independent plates, each
 # plate channel weighted by its own variance) before the objective was written over the
 # independent input components; the component form is the same algebra for independent
-# plates, so the result must not move.
+# plates, so the result must not move.  Since the models are written over the controller
+# matrices' entries (parametric.ControllerFamily) instead of per gain, the matrices differ
+# from the earlier ones by rounding only, and IPOPT's path with them: the objective and the
+# three gains on their bounds agree within 1e-9, k5, in a direction along which the
+# objective is flat (3.5e-6 in k5 moves it by 2e-10), within 1e-5.
 PER_CHANNEL_2D = {"gains_after": {"k1": 131.9999999834764, "k2": 1979.9999995121445, "k4": 105599.9998408185,
                                   "k5": 155034.9891720953},
                   "objective_before": 2.2, "objective_after": 1.2489599636429458}
@@ -100,7 +105,8 @@ PER_CHANNEL_2D = {"gains_after": {"k1": 131.9999999834764, "k2": 1979.9999995121
 
 def test_independent_plates_keep_the_per_channel_redesign(result):
     assert result.spec.plates == "independent"
-    assert result.gains_after == pytest.approx(PER_CHANNEL_2D["gains_after"], rel=1e-9)
+    for g, v in PER_CHANNEL_2D["gains_after"].items():
+        assert result.gains_after[g] == pytest.approx(v, rel=1e-5 if g == "k5" else 1e-9), g
     assert result.objective_before == pytest.approx(PER_CHANNEL_2D["objective_before"], rel=1e-9)
     assert result.objective_after == pytest.approx(PER_CHANNEL_2D["objective_after"], rel=1e-9)
 
@@ -222,7 +228,7 @@ def test_cli_writes_a_controller_file_every_command_accepts(result, tmp_path, ca
     does with it: the JSON document and a controller file that --params accepts."""
     asked = []
 
-    def solved(spec, params=None, verbose=False, on_iteration=None):
+    def solved(spec, params=None, verbose=False, on_iteration=None, scenario=None):
         asked.append(spec)
         return result
 

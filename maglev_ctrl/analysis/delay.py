@@ -14,6 +14,7 @@ wrapped model's.
 
 from __future__ import annotations
 
+from functools import cached_property
 from typing import Sequence
 
 import control
@@ -55,6 +56,22 @@ class DelayedModel:
 
     def loop_names(self) -> list[str]:
         return self.base.loop_names()
+
+    @cached_property
+    def closed(self):
+        """``(A, B, C, D)`` with every loop closed (``linearize(1.0)``)."""
+        return self.linearize(1.0)
+
+    # what the frequency-domain analyses read of a vehicle model (random_response)
+    A = property(lambda self: self.closed[0])
+    B = property(lambda self: self.closed[1])
+    C = property(lambda self: self.closed[2])
+    D = property(lambda self: self.closed[3])
+
+    @property
+    def interface(self):
+        """The wrapped model's rail interface (the delay changes no input)."""
+        return self.base.interface
 
     def index(self, names, where: str = "outputs") -> list[int]:
         if where == "states":

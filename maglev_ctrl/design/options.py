@@ -1,5 +1,6 @@
 """The redesign's options as text (the command line's, or a notebook's) mapped onto the
-library: ``--gains``, ``--speeds``, ``--objective``, ``--constraint``, ``--factor-bounds``,
+library: ``--gains``, ``--observer``, ``--speeds``, ``--objective``, ``--constraint``,
+``--factor-bounds``, ``--observer-bounds``, ``--guideway-positions``, ``--guideway``,
 ``--plates`` and ``--place``.  Every malformed option raises one
 :class:`~maglev_ctrl.config.params.ParameterError` line naming the option and the value."""
 
@@ -9,14 +10,18 @@ import dataclasses
 import math
 from typing import Iterable, Sequence
 
-from ..config.params import ParameterError
-from .redesign import GAINS, RedesignSpec, target_pole
+import numpy as np
 
-__all__ = ["parse_gains", "parse_speeds", "parse_kv", "parse_factor_bounds", "parse_place", "redesign_spec",
-           "OBJECTIVE_NAMES", "CONSTRAINT_NAMES"]
+from ..config.params import ParameterError
+from .redesign import GAINS, OBSERVER_CONSTANTS, RedesignSpec, target_pole
+
+__all__ = ["parse_gains", "parse_observer", "parse_speeds", "parse_kv", "parse_factor_bounds", "parse_place",
+           "parse_positions", "redesign_spec", "OBJECTIVE_NAMES", "CONSTRAINT_NAMES"]
 
 OBJECTIVE_NAMES = {"acc": "weight_acc", "gap": "weight_gap", "current": "weight_current"}
-CONSTRAINT_NAMES = {"sigma_min": "sigma_min", "ms_max": "ms_max", "current_rms_max_A": "current_rms_max_A"}
+CONSTRAINT_NAMES = {"sigma_min": "sigma_min", "ms_max": "ms_max", "current_rms_max_A": "current_rms_max_A",
+                    "voltage_rms_max_V": "voltage_rms_max_V", "guideway_sigma_min": "guideway_sigma_min",
+                    "guideway_zeta_min": "guideway_zeta_min"}
 
 
 def parse_gains(text: str) -> tuple[str, ...]:
@@ -26,6 +31,35 @@ def parse_gains(text: str) -> tuple[str, ...]:
         raise ParameterError(f"--gains: value {text!r}; expected a comma-separated list of controller gains "
                              f"among {', '.join(GAINS)}")
     return gains
+
+
+def parse_observer(text: str) -> tuple[str, ...]:
+    """``"T1,T3,V1"``: observer constants to optimise (empty text: none)."""
+    names = tuple(g.strip() for g in text.split(",") if g.strip())
+    bad = [g for g in names if g not in OBSERVER_CONSTANTS]
+    if bad or len(set(names)) != len(names):
+        raise ParameterError(f"--observer: value {text!r}; expected a comma-separated list of distinct observer "
+                             f"constants among {', '.join(OBSERVER_CONSTANTS)}")
+    return names
+
+
+def parse_positions(text: str) -> tuple[float, ...]:
+    """``"0:25:11"`` (A:B:N, N >= 2 positions from A to B) or ``"5,12.5,20"``: vehicle
+    centres from the start of the first span, m."""
+    expected = "expected A:B:N (N >= 2 positions from A to B, m) or a comma-separated list of positions in m"
+    try:
+        if ":" in text:
+            a, b, n = text.split(":")
+            if int(n) < 2:
+                raise ValueError
+            vals = [float(v) for v in np.linspace(float(a), float(b), int(n))]
+        else:
+            vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ParameterError(f"--guideway-positions: value {text!r}; {expected}") from None
+    if not vals or not all(math.isfinite(v) for v in vals):
+        raise ParameterError(f"--guideway-positions: value {text!r}; {expected}")
+    return tuple(vals)
 
 
 def parse_speeds(text: str, what: str = "--speeds") -> tuple[float, ...]:
@@ -68,14 +102,14 @@ def parse_kv(items: Iterable[str], what: str, allowed: dict[str, str]) -> dict[s
     return out
 
 
-def parse_factor_bounds(text: str) -> tuple[float, float]:
+def parse_factor_bounds(text: str, what: str = "--factor-bounds") -> tuple[float, float]:
     try:
         lo, hi = (float(x) for x in text.split(","))
     except ValueError:
-        raise ParameterError(f"--factor-bounds: value {text!r}; expected LO,HI with 0 < LO <= 1 <= HI, e.g. "
+        raise ParameterError(f"{what}: value {text!r}; expected LO,HI with 0 < LO <= 1 <= HI, e.g. "
                              f"0.25,4") from None
     if not (0 < lo <= 1 <= hi < math.inf):
-        raise ParameterError(f"--factor-bounds: value {text!r}; expected LO,HI with 0 < LO <= 1 <= HI, e.g. 0.25,4")
+        raise ParameterError(f"{what}: value {text!r}; expected LO,HI with 0 < LO <= 1 <= HI, e.g. 0.25,4")
     return lo, hi
 
 
@@ -96,12 +130,23 @@ def parse_place(items: Sequence[str], gains: Sequence[str]) -> list[complex]:
 
 def redesign_spec(model: str = "3d", grade: str = "normal", gains: str = "k1,k2,k4,k5", speeds: str = "300",
                   objective: Iterable[str] = (), constraint: Iterable[str] = (),
-                  factor_bounds: str | None = None, plates: str | None = None) -> RedesignSpec:
+                  factor_bounds: str | None = None, plates: str | None = None, observer: str | None = None,
+                  observer_bounds: str | None = None, guideway_positions: str | None = None,
+                  guideways: Sequence[str] = ()) -> RedesignSpec:
     """A checked :class:`RedesignSpec` from the command line's option texts (``plates``:
-    'independent' or 'coherent'; None keeps the spec's default, the scenarios' one)."""
+    'independent' or 'coherent'; None keeps the spec's default, the scenarios' one;
+    ``guideways``: further scenario files for the guideway constraint)."""
     kw = {"model": model, "grade": grade, "gains": parse_gains(gains), "speeds_kmh": parse_speeds(speeds)}
     if plates is not None:
         kw["plates"] = plates
+    if observer:
+        kw["observer"] = parse_observer(observer)
+    if observer_bounds:
+        kw["observer_bounds"] = parse_factor_bounds(observer_bounds, "--observer-bounds")
+    if guideway_positions:
+        kw["guideway_positions_m"] = parse_positions(guideway_positions)
+    if guideways:
+        kw["guideway_scenarios"] = tuple(str(g) for g in guideways)
     kw.update(parse_kv(objective, "objective", OBJECTIVE_NAMES))
     kw.update(parse_kv(constraint, "constraint", CONSTRAINT_NAMES))
     if factor_bounds:

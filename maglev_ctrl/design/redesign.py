@@ -1,14 +1,17 @@
-"""Redesign of the UTM controller gains by nonlinear programming (CasADi ``nlpsol`` with
-IPOPT, exact derivatives through the CasADi expressions).
+"""Redesign of the UTM controller by nonlinear programming (CasADi ``nlpsol`` with IPOPT,
+exact derivatives through the CasADi expressions).
 
-The closed-loop matrices are exactly affine in the gains k1..k5 (Eqs. 27-28: the voltage
-law is linear in them and the observer does not contain them), so the model is
-``A(k) = A_0 + sum_i (k_i - k_i0) A_i`` with ``A_i`` the exact change of the linear model
-per unit of k_i (checked in the tests).
+Design variables: chosen gains k1..k5 and, optionally, observer constants T1..T5,
+V1..V3, each as a factor of its starting value within bounds.  Every linear model the
+problem reads (the vehicle, the single loop, the vehicle frozen on a guideway) is a
+:class:`~maglev_ctrl.design.parametric.ControllerFamily`: its matrices are exactly affine
+in the entries of the controller matrices (Eqs. 27-28), which are CasADi expressions of
+the constants (the gains enter them linearly, the observer constants do not), and the
+loop delay ``controller.loop_delay_s`` is in every model as its Pade filter.
 
 Objective: a weighted sum of mean-square responses at the chosen speeds and grade,
-each normalised by its value at the start gains: cabin vertical acceleration (centre),
-sensor gaps and magnet currents (mean over all sensors/loops).  The mean squares are the
+each normalised by its value at the start: cabin vertical acceleration (centre), sensor
+gaps and magnet currents (mean over all sensors/loops).  The mean squares are the
 frequency-domain random response of :mod:`maglev_ctrl.analysis.random_response` on a
 reduced wavenumber grid (``n_bins`` logarithmic bins of the synthesis harmonics, each
 carried by one wavenumber with the bin's summed plate covariance); the result is
@@ -19,8 +22,17 @@ weighting serves both descriptions.
 
 Constraints: closed-loop spectral abscissa <= -sigma_min (the rightmost eigenvalues of
 the vehicle and of the single loop, with their exact eigenvalue derivatives
-``d lambda = w^H dA v``); the single loop's sensitivity peak <= ms_max on a frequency
-grid; RMS current <= a limit (optional); gain factors within bounds.
+``d lambda = w^H dA v``, :mod:`maglev_ctrl.design.eigen`); the single loop's sensitivity
+peak <= ms_max on a frequency grid; on the guideway (the vehicle frozen at standstill at
+each of a set of positions on each of a set of layouts, girder in the loop): spectral
+abscissa <= -guideway_sigma_min and the damping ratio of the pole carrying each girder
+mode >= guideway_zeta_min; a budget: RMS current <= current_rms_max_A and RMS applied
+voltage <= voltage_rms_max_V (mean squares over the loops; the reduced grid is scaled to
+the full grid at the optimum, re-solved until the two agree); design variables within
+bounds.  A feasibility phase (least uniform violation) rejects a problem no controller
+within the bounds can meet, naming the constraint, before the main solve.  The result
+lists the active constraints and bounds with their multipliers: how much the objective
+would fall per unit of each limit relaxed.
 """
 
 from __future__ import annotations
@@ -37,14 +49,15 @@ import numpy as np
 from ..guideway.irregularity import PLATES, IrregularityProfile
 from ..config.params import ParameterError, Params, default_params
 from ..simulation.atomic import atomic_write
+from ..analysis.delay import with_loop_delay
 from ..analysis.random_response import input_components, random_response
 from ..vehicle.model import VehicleModel, build_vehicle
+from .eigen import GirderModeDampingRatios, RightmostEigenvalues
+from .parametric import GAINS, OBSERVER_CONSTANTS, ControllerFamily
 
-__all__ = ["RedesignSpec", "RedesignResult", "redesign", "objective_mean_squares", "affine_gain_model",
-           "write_controller_toml",
-           "place_loop_poles", "target_pole", "PlacementResult", "check_gains", "IPOPT_QUIET"]
-
-GAINS = ("k1", "k2", "k3", "k4", "k5")
+__all__ = ["RedesignSpec", "RedesignResult", "ActiveItem", "redesign", "objective_mean_squares",
+           "affine_gain_model", "write_controller_toml", "place_loop_poles", "target_pole", "PlacementResult",
+           "check_gains", "check_observer", "IPOPT_QUIET", "GAINS", "OBSERVER_CONSTANTS"]
 
 
 @dataclass(frozen=True)
@@ -63,18 +76,29 @@ class RedesignSpec:
     n_bins: int = 60
     n_eig: int = 8               # rightmost eigenvalues constrained (vehicle); 3 for the single loop
     plates: str = "independent"  # the scenario default (scenario key irregularity.plates)
+    observer: tuple[str, ...] = ()  # observer constants (T1..T5, V1..V3) optimised as well
+    observer_bounds: tuple[float, float] = (0.5, 2.0)  # each within [lo, hi] x its starting value
+    voltage_rms_max_V: float | None = None  # RMS applied voltage deviation (mean over the loops)
+    guideway_sigma_min: float | None = None  # 1/s: spectral abscissa on the guideway <= -this
+    guideway_zeta_min: float | None = None   # damping ratio of every girder mode's pole >= this
+    guideway_positions_m: tuple[float, ...] = ()  # vehicle centre from the first span's start; () = 5 over span 1
+    guideway_scenarios: tuple[str, ...] = ()  # further scenario files whose layouts are constrained too
+
+    @property
+    def variables(self) -> tuple[str, ...]:
+        return tuple(self.gains) + tuple(self.observer)
+
+    @property
+    def on_guideway(self) -> bool:
+        return self.guideway_sigma_min is not None or self.guideway_zeta_min is not None
 
     def check(self) -> None:
         """Raise :class:`ParameterError` (one line naming the field, the value and what was
         expected) for a spec that cannot be solved."""
         check_gains(self.gains, "redesign")
-        fb = self.factor_bounds
-        if (not isinstance(fb, (tuple, list)) or len(fb) != 2
-                or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in fb)):
-            raise ParameterError(f"redesign: factor_bounds {fb!r}; expected two numbers LO,HI with 0 < LO <= 1 <= HI")
-        lo, hi = fb
-        if not 0 < lo <= 1 <= hi:
-            raise ParameterError(f"redesign: factor_bounds {tuple(fb)!r}; expected 0 < lo <= 1 <= hi")
+        check_observer(self.observer, "redesign")
+        for name in ("factor_bounds", "observer_bounds"):
+            _check_bounds(name, getattr(self, name))
         if self.plates not in PLATES:
             raise ParameterError(f"redesign: plates {self.plates!r}; expected one of {', '.join(PLATES)}")
         if self.model not in ("3d", "2d"):
@@ -90,8 +114,35 @@ class RedesignSpec:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ParameterError(f"redesign: {name} = {v!r}; expected a finite weight >= 0")
-        if self.current_rms_max_A is not None and not _positive(self.current_rms_max_A):
-            raise ParameterError(f"redesign: current_rms_max_A = {self.current_rms_max_A!r}; expected > 0 A")
+        for name, unit in (("current_rms_max_A", "A"), ("voltage_rms_max_V", "V"), ("guideway_sigma_min", "1/s")):
+            v = getattr(self, name)
+            if v is not None and not _positive(v):
+                raise ParameterError(f"redesign: {name} = {v!r}; expected > 0 {unit}")
+        z = self.guideway_zeta_min
+        if z is not None and not (_positive(z) and z < 1):
+            raise ParameterError(f"redesign: guideway_zeta_min = {z!r}; expected a damping ratio 0 < zeta < 1")
+        self._check_guideway()
+
+    def _check_guideway(self) -> None:
+        pos = self.guideway_positions_m
+        if not all(isinstance(x, (int, float)) and math.isfinite(x) for x in pos):
+            raise ParameterError(f"redesign: guideway_positions_m {pos!r}; expected finite positions in m")
+        for f in self.guideway_scenarios:
+            if not Path(f).is_file():
+                raise ParameterError(f"redesign: guideway scenario {str(f)!r} is not a file; expected a scenario "
+                                     f"TOML file like models/base_case.toml")
+        if (pos or self.guideway_scenarios) and not self.on_guideway:
+            raise ParameterError("redesign: guideway positions or scenarios given without a guideway constraint; "
+                                 "expected guideway_sigma_min and/or guideway_zeta_min")
+
+
+def _check_bounds(name: str, fb) -> None:
+    if (not isinstance(fb, (tuple, list)) or len(fb) != 2
+            or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in fb)):
+        raise ParameterError(f"redesign: {name} {fb!r}; expected two numbers LO,HI with 0 < LO <= 1 <= HI")
+    lo, hi = fb
+    if not 0 < lo <= 1 <= hi:
+        raise ParameterError(f"redesign: {name} {tuple(fb)!r}; expected 0 < lo <= 1 <= hi")
 
 
 def _positive(v) -> bool:
@@ -106,9 +157,36 @@ def check_gains(gains: Sequence[str], who: str) -> None:
                              f"among {','.join(GAINS)}" + (f" (unknown: {','.join(map(str, bad))})" if bad else ""))
 
 
+def check_observer(names: Sequence[str], who: str) -> None:
+    """One-line :class:`ParameterError` unless ``names`` are distinct observer constants."""
+    bad = [n for n in names if n not in OBSERVER_CONSTANTS]
+    if bad or len(set(names)) != len(names):
+        raise ParameterError(f"{who}: observer {','.join(map(str, names))}; expected distinct names among "
+                             f"{','.join(OBSERVER_CONSTANTS)}" + (f" (unknown: {','.join(map(str, bad))})"
+                                                                  if bad else ""))
+
+
+@dataclass(frozen=True)
+class ActiveItem:
+    """An active constraint or bound at the optimum: its value and limit (in the units of
+    its name), the solver's multiplier(s) (summed over the rows of a constraint with
+    several) and ``objective_per_unit``: how much the objective falls per unit of the
+    limit relaxed (first-order sensitivity from the multiplier)."""
+
+    name: str
+    value: float
+    limit: float
+    multiplier: float
+    objective_per_unit: float
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "value": self.value, "limit": self.limit, "multiplier": self.multiplier,
+                "objective_per_unit": self.objective_per_unit}
+
+
 @dataclass(frozen=True)
 class RedesignResult:
-    gains_before: dict[str, float]
+    gains_before: dict[str, float]  # every design variable (gains and observer constants)
     gains_after: dict[str, float]
     objective_before: float
     objective_after: float
@@ -116,6 +194,7 @@ class RedesignResult:
     table: dict[str, dict[str, float]]  # quantity -> {"before": ..., "after": ...}
     status: str
     spec: RedesignSpec = field(repr=False)
+    active: tuple[ActiveItem, ...] = ()
 
     def to_pandas(self):
         import pandas as pd
@@ -125,6 +204,7 @@ class RedesignResult:
 
 # --------------------------------------------------------------------------- affine model
 def _with_gains(p: Params, gains: Mapping[str, float]) -> Params:
+    """``p`` with controller constants (gains or observer constants) replaced by name."""
     return p.with_overrides({f"controller.{k}": float(v) for k, v in gains.items()})
 
 
@@ -141,78 +221,6 @@ def affine_gain_model(p: Params, kind: str, gains: Sequence[str], loop_gain=1.0)
         m1 = build_vehicle(_with_gains(p, {g: k0 + step}), kind)
         d[g] = tuple((b1 - b0) / step for b1, b0 in zip(m1.linearize(loop_gain), base))
     return m0, base, d
-
-
-# --------------------------------------------------------------------------- eigenvalue callback
-class _Rightmost(ca.Callback):
-    """The ``n`` largest real parts of the eigenvalues of ``A(s) = A0 + sum s_i dA_i``,
-    sorted, with the exact first-order eigenvalue derivatives as Jacobian."""
-
-    def __init__(self, name: str, A0: np.ndarray, dA: Sequence[np.ndarray], n: int):
-        ca.Callback.__init__(self)
-        self.A0, self.dA, self.n = A0, list(dA), n
-        self._jac_cb = None
-        self.construct(name, {"enable_fd": False})
-
-    def get_n_in(self):
-        return 1
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(len(self.dA), 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.n, 1)
-
-    def _eig(self, s):
-        A = self.A0 + sum(si * Ai for si, Ai in zip(s, self.dA))
-        lam, V = np.linalg.eig(A)
-        order = np.argsort(-lam.real, kind="stable")[: self.n]
-        return lam, V, order
-
-    def eval(self, arg):
-        s = np.asarray(arg[0]).ravel()
-        lam, _, order = self._eig(s)
-        return [ca.DM(lam.real[order])]
-
-    def has_jacobian(self, *args):
-        return True
-
-    def get_jacobian(self, name, inames, onames, opts):
-        cb = _RightmostJac(name, self)
-        self._jac_cb = cb  # keep it alive
-        return cb
-
-
-class _RightmostJac(ca.Callback):
-    def __init__(self, name, parent: _Rightmost):
-        ca.Callback.__init__(self)
-        self.parent = parent
-        self.construct(name, {"enable_fd": False})
-
-    def get_n_in(self):
-        return 2  # (s, nominal output)
-
-    def get_n_out(self):
-        return 1
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense(len(self.parent.dA), 1) if i == 0 else ca.Sparsity.dense(self.parent.n, 1)
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.parent.n, len(self.parent.dA))
-
-    def eval(self, arg):
-        s = np.asarray(arg[0]).ravel()
-        lam, V, order = self.parent._eig(s)
-        W = np.linalg.inv(V)
-        J = np.zeros((self.parent.n, len(self.parent.dA)))
-        for r, j in enumerate(order):
-            for i, Ai in enumerate(self.parent.dA):
-                J[r, i] = (W[j] @ Ai @ V[:, j]).real
-        return [ca.DM(J)]
 
 
 # --------------------------------------------------------------------------- symbolic pieces
@@ -243,8 +251,9 @@ def _bins(prof: IrregularityProfile, n_bins: int) -> _BinnedSpectrum:
 
 def _mean_squares(Asym, Bsym, Csym, Dsym, model: VehicleModel, rows: dict[str, list[int]], speeds, prof, n_bins):
     """Symbolic mean squares {group: MX} (mean over the rows of each group):
-    ``sum_k v_k |H U_k|^2`` over the independent input components of each bin."""
-    n = model.n_states
+    ``sum_k v_k |H U_k|^2`` over the independent input components of each bin (the
+    matrices may carry more states than ``model``, e.g. the loop delay's filter)."""
+    n = Asym.size1()
     binned = _bins(prof, n_bins)
     I = ca.DM.eye(n)
     out = {g: 0 for g in rows}
@@ -271,31 +280,29 @@ def _mean_squares(Asym, Bsym, Csym, Dsym, model: VehicleModel, rows: dict[str, l
     return out
 
 
+MS_KEYS = ("acc", "gap", "current", "voltage")
+
+
 def _groups(model: VehicleModel) -> dict[str, list[int]]:
     names = model.output_names
     return {"acc": [names.index("cabin.acc_z")],
             "gap": [names.index(f"{s}.gap") for s in model.groups["sensors"]],
-            "current": [names.index(f"{l}.current") for l in model.loop_names()]}
+            "current": [names.index(f"{l}.current") for l in model.loop_names()],
+            "voltage": [names.index(f"{l}.voltage") for l in model.loop_names()]}
 
 
 def _numeric_ms(model: VehicleModel, p: Params, speeds, grade, plates: str) -> dict[str, float]:
-    """Exact (full harmonic grid) mean squares of the three groups."""
+    """Exact (full harmonic grid) mean squares of the groups, by the random response of
+    the model with its loop delay (:func:`~maglev_ctrl.analysis.delay.with_loop_delay`)."""
     g = _groups(model)
+    dm = with_loop_delay(model)
     outs = [model.output_names[r] for rs in g.values() for r in rs]
     res = {k: 0.0 for k in g}
     for V in speeds:
-        rr = random_response(model, V, outs, grade, p, plates=plates)
+        rr = random_response(dm, V, outs, grade, p, plates=plates)
         for k, rs in g.items():
             res[k] += np.mean([rr.rms[model.output_names[r]] ** 2 for r in rs]) / len(speeds)
     return res
-
-
-def _affine(s, gains, k0, base, dM, idx):
-    """``M(s) = M0 + sum_i (s_i - 1) k_i0 dM_i`` (matrix ``idx`` of A, B, C, D)."""
-    M = ca.DM(base)
-    for i, g in enumerate(gains):
-        M = M + (s[i] - 1) * k0[g] * ca.DM(dM[g][idx])
-    return M
 
 
 # --------------------------------------------------------------------------- constraints
@@ -303,6 +310,7 @@ def _affine(s, gains, k0, base, dM, idx):
 IPOPT_QUIET = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False}
 FEASIBILITY_MAX_ITER = 40
 MAX_ITER = 200  # IPOPT iterations of one solve of the redesign
+BUDGETS = (("current", "current_rms_max_A", "A"), ("voltage", "voltage_rms_max_V", "V"))
 
 
 class _IterationReport(ca.Callback):
@@ -342,23 +350,35 @@ def _ipopt_options(verbose: bool, max_iter: int) -> dict:
             "ipopt.tol": 1e-7, "ipopt.acceptable_tol": 1e-5, "ipopt.bound_relax_factor": 0.0,
             "ipopt.honor_original_bounds": "yes"}
 
-
 @dataclass
 class _Constraints:
-    """The NLP's constraints ``lb <= g(s, ms_bound) <= ub`` with a name each."""
+    """The NLP's constraints ``lb <= g(s, p) <= ub`` with a name each; ``p`` holds 1/Ms^2
+    and the two budgets' grid scales.  ``group`` names the constraint a row belongs to,
+    ``kind`` how its value reads (see :func:`_natural`) and ``slope`` the change of the row's
+    bound per unit of the constraint's limit (for the multipliers' meaning)."""
 
     g: list = field(default_factory=list)
     lb: list = field(default_factory=list)
     ub: list = field(default_factory=list)
     names: list = field(default_factory=list)
+    groups: list = field(default_factory=list)
+    kinds: dict = field(default_factory=dict)  # group -> (kind, limit, slope)
     ms_bound: ca.MX = field(default_factory=lambda: ca.MX.sym("ms_bound"))  # 1 / Ms^2 (a parameter)
+    scale: ca.MX = field(default_factory=lambda: ca.MX.sym("budget_scale", 2))  # full / binned mean squares
     callbacks: list = field(default_factory=list)  # CasADi callbacks must outlive the expressions
 
-    def add(self, expr, lb: float, ub: float, name: str, n: int = 1) -> None:
+    def add(self, expr, lb: float, ub: float, name: str, n: int = 1, group: str | None = None,
+            kind: tuple = ("max", None, 1.0)) -> None:
         self.g.append(expr)
         self.lb += [lb] * n
         self.ub += [ub] * n
         self.names += [name] * n
+        self.groups += [group or name] * n
+        self.kinds.setdefault(group or name, kind)
+
+    @property
+    def p_sym(self):
+        return ca.vertcat(self.ms_bound, self.scale)
 
     def violation(self, gv: np.ndarray) -> np.ndarray:
         return np.maximum(np.array(self.lb) - gv, gv - np.array(self.ub))
@@ -368,26 +388,34 @@ class _Constraints:
         return (f"'{self.names[k]}' (value {gv[k]:.4g}, allowed [{self.lb[k]:.4g}, {self.ub[k]:.4g}])")
 
 
-def _margin_constraints(spec: RedesignSpec, p0: Params, k0, A0, dM, s) -> _Constraints:
+def _eig_constraint(c: _Constraints, cb, arg, bound: float, name: str, lower: bool = False) -> None:
+    c.callbacks.append(cb)
+    lb, ub = (bound, np.inf) if lower else (-np.inf, bound)
+    c.add(cb(arg), lb, ub, name, cb.n_out, kind=("min" if lower else "max", bound, 1.0))
+
+
+def _margin_constraints(spec: RedesignSpec, p0: Params, fam: ControllerFamily, theta) -> _Constraints:
     """Spectral abscissa of the vehicle and of the single loop <= -sigma_min, and the single
-    loop's sensitivity |1 + L|^2 >= 1/Ms^2 on a frequency grid."""
+    loop's sensitivity |1 + L|^2 >= 1/Ms^2 on a frequency grid (every model with its loop
+    delay)."""
     c = _Constraints()
-    dA = [k0[g] * dM[g][0] for g in spec.gains]
-    c.callbacks.append(_Rightmost("rightmost_vehicle", A0 - sum(dA), dA, spec.n_eig))
-    c.add(c.callbacks[-1](s), -np.inf, -spec.sigma_min,
-          f"spectral abscissa of the {spec.model} vehicle <= -{spec.sigma_min:g} 1/s", spec.n_eig)
-    sl, (a0, b0, c0, d0), dsl = affine_gain_model(p0, "single_loop", spec.gains, loop_gain=0.0)
-    _, (ac0, _, _, _), dslc = affine_gain_model(p0, "single_loop", spec.gains, loop_gain=1.0)
-    dAc = [k0[g] * dslc[g][0] for g in spec.gains]
-    c.callbacks.append(_Rightmost("rightmost_loop", ac0 - sum(dAc), dAc, 3))
-    c.add(c.callbacks[-1](s), -np.inf, -spec.sigma_min,
-          f"spectral abscissa of the single loop <= -{spec.sigma_min:g} 1/s", 3)
+    names = spec.variables
+    _eig_constraint(c, RightmostEigenvalues("rightmost_vehicle", fam.base[0], fam.dA(), spec.n_eig),
+                    fam.delta(theta), -spec.sigma_min,
+                    f"spectral abscissa of the {spec.model} vehicle <= -{spec.sigma_min:g} 1/s")
+    sl = build_vehicle(p0, "single_loop")
+    closed = ControllerFamily(sl, names, p0)
+    _eig_constraint(c, RightmostEigenvalues("rightmost_loop", closed.base[0], closed.dA(), 3),
+                    closed.delta(theta), -spec.sigma_min,
+                    f"spectral abscissa of the single loop <= -{spec.sigma_min:g} 1/s")
+    opened = ControllerFamily(sl, names, p0, loop_gain=0.0)
     iu = sl.input_names.index("loop1.voltage")
     iy = sl.output_names.index("loop1.voltage_ctrl")
-    Al, Bl, Cl, Dl = (_affine(s, spec.gains, k0, b, dsl, i) for i, b in enumerate((a0, b0, c0, d0)))
+    Al, Bl, Cl, Dl = opened.matrices(theta)
     Bl, Cl, Dl = Bl[:, iu], Cl[iy, :], Dl[iy, iu]
-    nl = sl.n_states
+    nl = opened.n_states
     Il = ca.DM.eye(nl)
+    group = f"single-loop sensitivity peak <= {spec.ms_max:g}"
     for f in np.geomspace(0.3, 200.0, 120):
         om = 2 * math.pi * f
         M = ca.vertcat(ca.horzcat(-Al, -om * Il), ca.horzcat(om * Il, -Al))
@@ -395,21 +423,97 @@ def _margin_constraints(spec: RedesignSpec, p0: Params, k0, A0, dM, s) -> _Const
         Gr = ca.mtimes(Cl, X[:nl]) + Dl
         Gi = ca.mtimes(Cl, X[nl:])
         # L = -G (negative-feedback convention): |1 + L|^2 = |1 - G|^2 >= 1 / Ms^2
-        c.add((1 - Gr) ** 2 + Gi ** 2 - c.ms_bound, 0.0, np.inf,
-              f"single-loop sensitivity peak <= {spec.ms_max:g} (at {f:.3g} Hz)")
+        c.add((1 - Gr) ** 2 + Gi ** 2 - c.ms_bound, 0.0, np.inf, f"{group} (at {f:.3g} Hz)", group=group,
+              kind=("ms", spec.ms_max, 2 / spec.ms_max ** 3))
     return c
 
 
-def _check_feasible(spec: RedesignSpec, c: _Constraints, s, verbose: bool) -> None:
-    """Phase 1, before the (expensive) objective is built: the least uniform violation
-    ``t`` of the margin constraints within the gain box (``min t`` subject to
-    ``g - t <= ub``, ``g + t >= lb``, ``t >= 0``, at most FEASIBILITY_MAX_ITER iterations).
-    A remaining violation raises ParameterError naming the constraint that cannot be met."""
+def _guideways(spec: RedesignSpec, params: Params, scenario) -> list[tuple[str, object, object]]:
+    """``(label, scenario, layout)`` of every guideway the constraints hold on: the given
+    scenario (default the base case) when it has spans, and ``spec.guideway_scenarios``."""
+    from ..config.scenario import load_scenario
+    from ..simulation.plan import build_layout
+
+    base = scenario if scenario is not None else load_scenario()
+    out = []
+    for sc in [base] + [load_scenario(f) for f in spec.guideway_scenarios]:
+        layout = build_layout(sc, params)
+        if layout is None or not layout.n_spans:
+            if sc is base and spec.guideway_scenarios:
+                continue  # the further scenarios carry the guideways
+            raise ParameterError(f"{sc.source}: the guideway constraint needs a layout with spans; the scenario "
+                                 f"has a rigid track (scenario.layout.rigid_track / n_spans)")
+        out.append((Path(sc.source).stem if sc.source != "built-in" else "base case", sc, layout))
+    return out
+
+
+def guideway_positions(spec: RedesignSpec, layout) -> tuple[float, ...]:
+    """The constrained positions on ``layout`` (vehicle centre from the first span's
+    start, m): the spec's, or five from the first span's entry to its exit."""
+    if spec.guideway_positions_m:
+        return tuple(float(x) for x in spec.guideway_positions_m)
+    return tuple(float(x) for x in np.linspace(0.0, layout.span_end(0) - float(layout.span_starts[0]), 5))
+
+
+def _guideway_constraints(spec: RedesignSpec, p0: Params, model: VehicleModel, theta, c: _Constraints,
+                          guideways) -> None:
+    """On each guideway and position, the vehicle frozen at standstill with the girder in
+    the loop (:func:`~maglev_ctrl.analysis.guideway_stability.on_guideway_model`, loop
+    delay included): spectral abscissa <= -guideway_sigma_min and each girder mode's pole
+    damping >= guideway_zeta_min."""
+    from ..analysis.coupled import girder_state_names
+    from ..analysis.guideway_stability import on_guideway_model
+
+    for label, sc, layout in guideways:
+        for x in guideway_positions(spec, layout):
+            cm = on_guideway_model(sc, p0, x, 0.0, model=model, layout=layout)
+            fam = ControllerFamily(cm, spec.variables, p0)
+            where = f"on {label} at x = {x:g} m"
+            k = len(c.callbacks)
+            if spec.guideway_sigma_min is not None:
+                _eig_constraint(c, RightmostEigenvalues(f"rightmost_guideway{k}", fam.base[0], fam.dA(), spec.n_eig),
+                                fam.delta(theta), -spec.guideway_sigma_min,
+                                f"spectral abscissa {where} <= -{spec.guideway_sigma_min:g} 1/s")
+            if spec.guideway_zeta_min is not None:
+                gn = girder_state_names(cm.modes)
+                nm = len(gn) // 2
+                idx = {n: i for i, n in enumerate(fam.state_names)}
+                groups = [[idx[gn[i]], idx[gn[nm + i]]] for i in range(nm)]
+                _eig_constraint(c, GirderModeDampingRatios(f"girder_damping{k}", fam.base[0], fam.dA(), groups),
+                                fam.delta(theta), spec.guideway_zeta_min,
+                                f"girder-mode damping {where} >= {spec.guideway_zeta_min:g}", lower=True)
+
+
+def _budget_constraints(spec: RedesignSpec, c: _Constraints, ms: dict) -> None:
+    """RMS current / voltage <= limit, as ``ms * scale / limit^2 <= 1`` (``scale``: the
+    full grid's mean square over the reduced grid's, a parameter of the solve)."""
+    for k, (key, name, unit) in enumerate(BUDGETS):
+        lim = getattr(spec, name)
+        if lim is not None:
+            c.add(ms[key] * c.scale[k] / lim ** 2, -np.inf, 1.0, f"RMS {key} <= {lim:g} {unit}",
+                  kind=("rms", lim, 2 / lim))
+
+
+def _bounds(spec: RedesignSpec) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.r_[[spec.factor_bounds[0]] * len(spec.gains), [spec.observer_bounds[0]] * len(spec.observer)]
+    hi = np.r_[[spec.factor_bounds[1]] * len(spec.gains), [spec.observer_bounds[1]] * len(spec.observer)]
+    return lo, hi
+
+
+def _bounds_text(spec: RedesignSpec) -> str:
+    t = f"factor_bounds {tuple(spec.factor_bounds)}"
+    return t + (f" and observer_bounds {tuple(spec.observer_bounds)}" if spec.observer else "")
+
+
+def _check_feasible(spec: RedesignSpec, c: _Constraints, s, p, verbose: bool, what: str) -> None:
+    """Phase 1: the least uniform violation ``t`` of the constraints so far within the
+    bounds (``min t`` subject to ``g - t <= ub``, ``g + t >= lb``, ``t >= 0``, at most
+    FEASIBILITY_MAX_ITER iterations).  A remaining violation raises ParameterError naming
+    the constraint that cannot be met."""
     g = ca.vertcat(*c.g)
     n = s.numel()
     lb, ub = np.array(c.lb), np.array(c.ub)
-    gfun = ca.Function("g_margins", [s, c.ms_bound], [g])
-    p = 1 / spec.ms_max ** 2
+    gfun = ca.Function("g_phase1", [s, c.p_sym], [g])
     ones = np.ones(n)
     viol0 = c.violation(np.asarray(gfun(ones, p)).ravel())
     if viol0.max() <= 0:
@@ -417,155 +521,197 @@ def _check_feasible(spec: RedesignSpec, c: _Constraints, s, verbose: bool) -> No
     t = ca.MX.sym("t")
     iu, il = np.flatnonzero(np.isfinite(ub)), np.flatnonzero(np.isfinite(lb))
     G = ca.vertcat(g[iu.tolist()] - t, g[il.tolist()] + t)
-    solver = ca.nlpsol("feasibility", "ipopt", {"x": ca.vertcat(s, t), "f": t, "g": G, "p": c.ms_bound},
+    solver = ca.nlpsol("feasibility", "ipopt", {"x": ca.vertcat(s, t), "f": t, "g": G, "p": c.p_sym},
                        _ipopt_options(verbose, FEASIBILITY_MAX_ITER))
-    lo, hi = spec.factor_bounds
-    sol = solver(x0=np.r_[ones, viol0.max() * 1.01], p=p, lbx=np.r_[lo * ones, 0.0], ubx=np.r_[hi * ones, np.inf],
+    lo, hi = _bounds(spec)
+    sol = solver(x0=np.r_[ones, viol0.max() * 1.01], p=p, lbx=np.r_[lo, 0.0], ubx=np.r_[hi, np.inf],
                  lbg=np.r_[np.full(len(iu), -np.inf), lb[il]], ubg=np.r_[ub[iu], np.full(len(il), np.inf)])
     s1 = np.asarray(sol["x"]).ravel()[:n]
     gv = np.asarray(gfun(s1, p)).ravel()
     if c.violation(gv).max() > 1e-6:
         raise ParameterError(
-            f"redesign: no gains within factor_bounds {tuple(spec.factor_bounds)} meet the margin constraints "
-            f"(feasibility phase, {solver.stats()['iter_count']} iterations); the constraint that cannot be met is "
-            f"{c.worst(gv)} - relax it or widen factor_bounds")
+            f"redesign: no controller within {_bounds_text(spec)} meets {what} (feasibility phase, "
+            f"{solver.stats()['iter_count']} iterations); the constraint that cannot be met is {c.worst(gv)} - "
+            f"relax it or widen the bounds")
 
 
 # --------------------------------------------------------------------------- main entry
 def redesign(spec: RedesignSpec | None = None, params: Params | None = None, verbose: bool = False,
-             on_iteration: Callable[[int, float], None] | None = None) -> RedesignResult:
-    """Optimise the gains of ``spec`` (see the module text); a spec whose margin
-    constraints no gains within the bounds can meet is rejected by a feasibility phase
-    (ParameterError naming the constraint) before the objective is built.
-    ``on_iteration(iteration, objective)`` is called after every IPOPT iteration of the
-    main solve (at most :data:`MAX_ITER` per solve; progress for the caller)."""
+             on_iteration: Callable[[int, float], None] | None = None, scenario=None) -> RedesignResult:
+    """Optimise the controller constants of ``spec`` (see the module text); the guideway
+    constraints hold on ``scenario``'s layout (default the base case) and on
+    ``spec.guideway_scenarios``.  A spec whose constraints no controller within the
+    bounds can meet is rejected by a feasibility phase (ParameterError naming the
+    constraint): the margin and guideway constraints before the objective is built, the
+    budget after.  ``on_iteration(iteration, objective)`` is called after every IPOPT
+    iteration of the main solve (at most :data:`MAX_ITER` per solve; progress for the caller)."""
     spec = spec or RedesignSpec()
     spec.check()
     p0 = params or default_params()
-    k0 = {g: p0[f"controller.{g}"] for g in spec.gains}
-    for g, v in k0.items():
+    names = spec.variables
+    theta0 = np.array([float(p0[f"controller.{g}"]) for g in names])
+    for g, v in zip(names, theta0):
         if v == 0:
-            raise ParameterError(f"redesign: controller.{g} = 0 in the starting parameters; the gains are scaled "
-                                 f"by factors of their starting values, so a zero gain cannot move - leave it out "
-                                 f"of 'gains' or start from a nonzero value")
-    model, (A0, B0, C0, D0), dM = affine_gain_model(p0, spec.model, spec.gains)
-    s = ca.MX.sym("s", len(spec.gains))  # gain factors k_i = s_i k_i0
-    con = _margin_constraints(spec, p0, k0, A0, dM, s)
-    _check_feasible(spec, con, s, verbose)
+            raise ParameterError(f"redesign: controller.{g} = 0 in the starting parameters; the design variables "
+                                 f"are scaled by factors of their starting values, so a zero value cannot move - "
+                                 f"leave it out of 'gains'/'observer' or start from a nonzero value")
+    guideways = _guideways(spec, p0, scenario) if spec.on_guideway else []
+    model = build_vehicle(p0, spec.model)
+    fam = ControllerFamily(model, names, p0)
+    s = ca.MX.sym("s", len(names))  # factors: theta_i = s_i theta_i0
+    theta = s * ca.DM(theta0)
+    con = _margin_constraints(spec, p0, fam, theta)
+    _guideway_constraints(spec, p0, model, theta, con, guideways)
+    _check_feasible(spec, con, s, np.r_[1 / spec.ms_max ** 2, 1.0, 1.0], verbose,
+                    "the margin constraints" + (" on the guideway" if guideways else ""))
 
     speeds = [v / 3.6 for v in spec.speeds_kmh]
-    ms = _symbolic_ms(spec, p0, model, (A0, B0, C0, D0), dM, k0, s)
-    ones = np.ones(len(spec.gains))
-    binned0 = [float(v) for v in ca.Function("ms", [s], [ms["acc"], ms["gap"], ms["current"]])(ones)]
+    ms = _symbolic_ms(spec, p0, model, fam, theta)
+    ms_fun = ca.Function("ms", [s], [ms[k] for k in MS_KEYS])
+    ones = np.ones(len(names))
+    binned0 = [float(v) for v in ms_fun(ones)]
     J = (spec.weight_acc * ms["acc"] / binned0[0] + spec.weight_gap * ms["gap"] / binned0[1]
          + spec.weight_current * ms["current"] / binned0[2])
-    if spec.current_rms_max_A is not None:
-        # the binned mean square, rescaled to the full-grid value at the start
-        ms0_current = _numeric_ms(model, p0, speeds, spec.grade, spec.plates)["current"]
-        con.add(ms["current"] * ms0_current / binned0[2], -np.inf, spec.current_rms_max_A ** 2,
-                f"RMS current <= {spec.current_rms_max_A:g} A")
-    sol, status, s_opt, gv = _solve(spec, s, J, con, p0, k0, verbose, on_iteration)
-    active = _active_set(spec, con, gv, np.asarray(sol["lam_g"]).ravel(), s_opt)
-    k_new = {g: float(k0[g] * s_opt[i]) for i, g in enumerate(spec.gains)}
-    table = _before_after(p0, _with_gains(p0, k_new), spec, speeds)
+    scale0 = np.ones(2)
+    if any(getattr(spec, b[1]) is not None for b in BUDGETS):
+        full0 = _numeric_ms(model, p0, speeds, spec.grade, spec.plates)
+        scale0 = np.array([full0[k] / binned0[MS_KEYS.index(k)] for k, _, _ in BUDGETS])
+        _budget_constraints(spec, con, ms)
+        _check_feasible(spec, con, s, np.r_[1 / spec.ms_max ** 2, scale0], verbose, "the budget")
+    sol, status, s_opt, p_opt = _solve(spec, s, J, con, p0, theta0, verbose, on_iteration, ms_fun, scale0)
+    gv = np.asarray(ca.Function("g", [s, con.p_sym], [ca.vertcat(*con.g)])(s_opt, p_opt)).ravel()
+    active = _active_set(spec, con, gv, sol, s_opt, p_opt)
+    after = {g: float(v * si) for g, v, si in zip(names, theta0, s_opt)}
+    table = _before_after(p0, _with_gains(p0, after), spec, speeds, guideways)
     J0 = float(ca.Function("J", [s], [J])(ones))
-    return RedesignResult(k0, k_new, J0, float(sol["f"]), tuple(active), table, status, spec)
+    return RedesignResult(dict(zip(names, map(float, theta0))), after, J0, float(sol["f"]),
+                          tuple(a.name for a in active), table, status, spec, tuple(active))
 
 
-def _symbolic_ms(spec: RedesignSpec, p0: Params, model: VehicleModel, base, dM, k0, s) -> dict:
-    """The objective's binned mean squares {group: MX} as functions of the gain factors."""
+def _symbolic_ms(spec: RedesignSpec, p0: Params, model: VehicleModel, fam: ControllerFamily, theta) -> dict:
+    """The binned mean squares {group: MX} as functions of the controller constants."""
     prof = IrregularityProfile.synthesize(p0, spec.grade, 0, spec.plates)
-    A, B, C, D = (_affine(s, spec.gains, k0, b, dM, i) for i, b in enumerate(base))
+    A, B, C, D = fam.matrices(theta)
     return _mean_squares(A, B, C, D, model, _groups(model), [v / 3.6 for v in spec.speeds_kmh], prof, spec.n_bins)
 
 
 def objective_mean_squares(spec: RedesignSpec | None = None, params: Params | None = None) -> dict[str, float]:
-    """The mean squares the objective of :func:`redesign` is built from, at the start
-    gains (binned grid of ``spec.n_bins``; mean over the speeds): ``{"acc": m^2/s^4,
-    "gap": m^2, "current": A^2, "n_bins": bins used}``.  With at least one bin per
-    harmonic they are the random response's own mean squares."""
+    """The mean squares the objective and the budget of :func:`redesign` are built from,
+    at the start (binned grid of ``spec.n_bins``; mean over the speeds): ``{"acc": m^2/s^4,
+    "gap": m^2, "current": A^2, "voltage": V^2, "n_bins": bins used}``.  With at least one
+    bin per harmonic they are the random response's own mean squares."""
     spec = spec or RedesignSpec()
     spec.check()
     p0 = params or default_params()
-    k0 = {g: p0[f"controller.{g}"] for g in spec.gains}
-    model, base, dM = affine_gain_model(p0, spec.model, spec.gains)
-    s = ca.MX.sym("s", len(spec.gains))
-    ms = _symbolic_ms(spec, p0, model, base, dM, k0, s)
-    vals = ca.Function("ms", [s], [ms["acc"], ms["gap"], ms["current"]])(np.ones(len(spec.gains)))
+    names = spec.variables
+    theta0 = np.array([float(p0[f"controller.{g}"]) for g in names])
+    model = build_vehicle(p0, spec.model)
+    s = ca.MX.sym("s", len(names))
+    ms = _symbolic_ms(spec, p0, model, ControllerFamily(model, names, p0), s * ca.DM(theta0))
+    vals = ca.Function("ms", [s], [ms[k] for k in MS_KEYS])(np.ones(len(names)))
     n_bins = len(_bins(IrregularityProfile.synthesize(p0, spec.grade, 0, spec.plates), spec.n_bins).wavenumbers)
-    return {**{k: float(v) for k, v in zip(("acc", "gap", "current"), vals)}, "n_bins": n_bins}
+    return {**{k: float(v) for k, v in zip(MS_KEYS, vals)}, "n_bins": n_bins}
 
 
-def _solve(spec: RedesignSpec, s, J, con: _Constraints, p0: Params, k0, verbose: bool,
-           on_iteration: Callable[[int, float], None] | None = None):
-    """IPOPT from the start gains; the grid can miss the exact sensitivity peak, so the
-    optimum is re-checked by the linear-analysis code and the bound tightened (<= 5 solves)."""
+def _solve(spec: RedesignSpec, s, J, con: _Constraints, p0: Params, theta0, verbose: bool,
+           on_iteration: Callable[[int, float], None] | None, ms_fun, scale0):
+    """IPOPT from the start; the optimum is re-checked by the analysis code and the
+    problem re-solved from it (<= 6 solves): the frequency grid can miss the exact
+    sensitivity peak (the bound is tightened) and the budgets' reduced grid is rescaled
+    to the full grid at the optimum."""
     from ..analysis import linear
 
     g_all = ca.vertcat(*con.g)
     opts = _ipopt_options(verbose, MAX_ITER)
     hook = None
     if on_iteration is not None:  # kept referenced while the solver lives
-        hook = _IterationReport("redesign_iterations", s.numel(), g_all.numel(), con.ms_bound.numel(), on_iteration)
+        hook = _IterationReport("redesign_iterations", s.numel(), g_all.numel(), con.p_sym.numel(), on_iteration)
         opts["iteration_callback"] = hook
-    solver = ca.nlpsol("redesign", "ipopt", {"x": s, "f": J, "g": g_all, "p": con.ms_bound}, opts)
-    gfun = ca.Function("g", [s, con.ms_bound], [g_all])
-    lo, hi = spec.factor_bounds
-    ones = np.ones(s.numel())
-    target, x_start = spec.ms_max, ones
-    for _attempt in range(5):
-        sol = solver(x0=x_start, p=1 / target ** 2, lbx=lo * ones, ubx=hi * ones, lbg=con.lb, ubg=con.ub)
+    solver = ca.nlpsol("redesign", "ipopt", {"x": s, "f": J, "g": g_all, "p": con.p_sym}, opts)
+    gfun = ca.Function("g", [s, con.p_sym], [g_all])
+    lo, hi = _bounds(spec)
+    target, scale, x_start = spec.ms_max, np.array(scale0, float), np.ones(s.numel())
+    budgets = [(k, key, getattr(spec, name)) for k, (key, name, _) in enumerate(BUDGETS) if getattr(spec, name)]
+    for _attempt in range(6):
+        pv = np.r_[1 / target ** 2, scale]
+        sol = solver(x0=x_start, p=pv, lbx=lo, ubx=hi, lbg=con.lb, ubg=con.ub)
         st = solver.stats()
         s_opt = np.asarray(sol["x"]).ravel()
-        gv = np.asarray(gfun(s_opt, 1 / target ** 2)).ravel()
+        gv = np.asarray(gfun(s_opt, pv)).ravel()
         if not st["success"] or np.max(con.violation(gv)) > 1e-6:
             raise ParameterError(
                 f"redesign: no feasible controller found (IPOPT: {st['return_status']}); the constraint that cannot "
-                f"be met is {con.worst(gv)} - relax it or widen factor_bounds {spec.factor_bounds}")
-        k_try = {g: float(k0[g] * s_opt[i]) for i, g in enumerate(spec.gains)}
-        ms_exact = linear.loop_margins(build_vehicle(_with_gains(p0, k_try), "single_loop"))[0].sensitivity_peak
-        if ms_exact <= spec.ms_max:
-            return sol, st["return_status"], s_opt, gv
-        target *= spec.ms_max / ms_exact * (1 - 1e-4)
+                f"be met is {con.worst(gv)} - relax it or widen {_bounds_text(spec)}")
+        p_try = _with_gains(p0, {g: v * si for g, v, si in zip(spec.variables, theta0, s_opt)})
+        ms_exact = linear.loop_margins(with_loop_delay(build_vehicle(p_try, "single_loop")))[0].sensitivity_peak
+        done = ms_exact <= spec.ms_max
+        if budgets:
+            full = _numeric_ms(build_vehicle(p_try, spec.model), p_try, [v / 3.6 for v in spec.speeds_kmh],
+                               spec.grade, spec.plates)
+            binned = [float(v) for v in ms_fun(s_opt)]
+            for k, key, lim in budgets:
+                done &= math.sqrt(full[key]) <= lim * (1 + 1e-5)
+                scale[k] = full[key] / binned[MS_KEYS.index(key)]
+        if done:
+            return sol, st["return_status"], s_opt, pv
+        if ms_exact > spec.ms_max:
+            target *= spec.ms_max / ms_exact * (1 - 1e-4)
         x_start = s_opt
-    raise ParameterError(f"redesign: the single-loop sensitivity peak {ms_exact:.4g} stays above ms_max = "
-                         f"{spec.ms_max:g} after 5 tightened solves; refine the frequency grid")
+    raise ParameterError(f"redesign: the optimum does not meet ms_max = {spec.ms_max:g} (single-loop sensitivity "
+                         f"peak {ms_exact:.4g}) or the RMS budget on the full grid after 6 re-solves; refine the "
+                         f"frequency grid (n_bins)")
 
 
-def _active_set(spec: RedesignSpec, con: _Constraints, gv, lam_g, s_opt) -> list[str]:
+def _natural(kind: str, gv: np.ndarray, p_ms: float) -> float:
+    """A constraint's value in the units of its limit from its rows ``gv``."""
+    if kind == "ms":
+        return float(np.max(1 / np.sqrt(np.maximum(gv + p_ms, 1e-300))))
+    if kind == "rms":
+        return float(np.sqrt(np.max(gv)))  # times the limit: the row is (RMS / limit)^2
+    return float(np.max(gv) if kind == "max" else np.min(gv))
+
+
+def _active_set(spec: RedesignSpec, con: _Constraints, gv, sol, s_opt, pv) -> list[ActiveItem]:
+    """The constraints with a multiplier or at their bound, and the design variables on
+    their bounds, each with its value, limit, multiplier and objective change per unit."""
+    lam_g, lam_x = np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel()
     lb, ub = np.array(con.lb), np.array(con.ub)
-    active = []
-    for k, nme in enumerate(con.names):
-        near = min(abs(gv[k] - lb[k]) if np.isfinite(lb[k]) else np.inf,
-                   abs(gv[k] - ub[k]) if np.isfinite(ub[k]) else np.inf)
-        if (abs(lam_g[k]) > 1e-8 or near < 1e-6 * max(1.0, abs(gv[k]))) and nme not in active:
-            active.append(nme)
-    lo, hi = spec.factor_bounds
-    for i, g in enumerate(spec.gains):
-        if abs(s_opt[i] - lo) < 1e-6 or abs(s_opt[i] - hi) < 1e-6:
-            side, v = ("lower", lo) if abs(s_opt[i] - lo) < 1e-6 else ("upper", hi)
-            active.append(f"bound on {g} ({side}: {v:g} x Table value)")
-    return active
+    groups = np.array(con.groups)
+    out = []
+    for grp, (kind, limit, slope) in con.kinds.items():
+        rows = np.flatnonzero(groups == grp)
+        near = np.minimum(np.abs(gv[rows] - lb[rows]), np.abs(gv[rows] - ub[rows]))
+        lam = float(np.abs(lam_g[rows]).sum())
+        if lam > 1e-8 or np.any(near < 1e-6 * np.maximum(1.0, np.abs(gv[rows]))):
+            val = _natural(kind, gv[rows], pv[0])
+            out.append(ActiveItem(grp, val * limit if kind == "rms" else val, float(limit), lam, lam * slope))
+    lo, hi = _bounds(spec)
+    for i, g in enumerate(spec.variables):
+        for side, v in (("lower", lo[i]), ("upper", hi[i])):
+            if abs(s_opt[i] - v) < 1e-6:
+                out.append(ActiveItem(f"bound on {g} ({side}: {v:g} x start value)", float(s_opt[i]), float(v),
+                                      abs(float(lam_x[i])), abs(float(lam_x[i]))))
+    return out
 
 
-def _before_after(p0: Params, p1: Params, spec: RedesignSpec, speeds) -> dict[str, dict[str, float]]:
+def _before_after(p0: Params, p1: Params, spec: RedesignSpec, speeds, guideways=()) -> dict[str, dict[str, float]]:
     """Margins, eigenvalues, RMS values and comfort of both controllers, recomputed by the
-    linear-analysis and random-response code (full harmonic grid)."""
+    linear-analysis, random-response and guideway-stability code (full harmonic grid,
+    the loop delay as its Pade filter)."""
     from ..analysis import comfort
     from ..analysis import linear
 
     rows: dict[str, dict[str, float]] = {}
     for tag, p in (("before", p0), ("after", p1)):
         m = build_vehicle(p, spec.model)
-        sl = build_vehicle(p, "single_loop")
-        ev = np.linalg.eigvals(m.A)
+        dm, sl = with_loop_delay(m), with_loop_delay(build_vehicle(p, "single_loop"))
 
         def put(k, v, tag=tag):
             rows.setdefault(k, {})[tag] = float(v)
 
-        for g in GAINS:
+        for g in GAINS + tuple(spec.observer):
             put(f"controller.{g}", p[f"controller.{g}"])
-        put(f"spectral abscissa, {spec.model} vehicle [1/s]", ev.real.max())
+        put(f"spectral abscissa, {spec.model} vehicle [1/s]", np.linalg.eigvals(dm.A).real.max())
         put("spectral abscissa, single loop [1/s]", np.linalg.eigvals(sl.A).real.max())
         lm = linear.loop_margins(sl)[0]
         put("single loop: sensitivity peak", lm.sensitivity_peak)
@@ -576,11 +722,28 @@ def _before_after(p0: Params, p1: Params, spec: RedesignSpec, speeds) -> dict[st
         put("RMS cabin vertical acceleration [m/s^2]", math.sqrt(ms["acc"]))
         put("RMS gap deviation (mean over sensors) [mm]", 1e3 * math.sqrt(ms["gap"]))
         put("RMS current deviation (mean over loops) [A]", math.sqrt(ms["current"]))
+        put("RMS voltage deviation (mean over loops) [V]", math.sqrt(ms["voltage"]))
         V = speeds[0]
-        rr = random_response(m, V, ["cabin.acc_z"], spec.grade, p, plates=spec.plates)
+        rr = random_response(dm, V, ["cabin.acc_z"], spec.grade, p, plates=spec.plates)
         put(f"ISO 2631-1 W_k RMS, cabin, {V * 3.6:g} km/h [m/s^2]",
             comfort.weighted_rms_from_psd(rr.freq_hz, rr.psd_of("cabin.acc_z"), "Wk"))
+        for label, sa, zeta in _guideway_figures(spec, p, m, guideways):
+            put(f"on {label}: spectral abscissa, worst position [1/s]", sa)
+            put(f"on {label}: least girder-mode damping, worst position", zeta)
     return rows
+
+
+def _guideway_figures(spec: RedesignSpec, p: Params, model: VehicleModel, guideways):
+    """``(label, spectral abscissa, least girder-mode damping)`` per guideway, the worst
+    over its constrained positions, by :mod:`maglev_ctrl.analysis.guideway_stability`."""
+    from ..analysis import guideway_stability as gs
+
+    for label, sc, layout in guideways:
+        reps = []
+        for x in guideway_positions(spec, layout):
+            cm = gs.on_guideway_model(sc, p, x, 0.0, model=model, layout=layout)
+            reps.append(gs.guideway_stability_report(cm, [x], 0.0, margins=False, multiloop=False))
+        yield (label, max(r.report.spectral_abscissa for r in reps), min(r.least_girder_damping for r in reps))
 
 
 def write_controller_toml(result: "RedesignResult | PlacementResult", params: Params, path: str | Path) -> Path:
@@ -592,7 +755,8 @@ def write_controller_toml(result: "RedesignResult | PlacementResult", params: Pa
                   f"{'; '.join(result.active_constraints) or 'none'}")
         source = "redesign: " + ", ".join(f"{n}={getattr(result.spec, n)!r}" for n in
                                           ("speeds_kmh", "grade", "plates", "model", "sigma_min",
-                                           "ms_max", "current_rms_max_A"))
+                                           "ms_max", "current_rms_max_A", "voltage_rms_max_V",
+                                           "guideway_sigma_min", "guideway_zeta_min"))
     else:
         header = "single-loop poles placed at " + ", ".join(f"{t:.4g}" for t in result.targets)
         source = "redesign: pole placement of the single loop at " + ", ".join(f"{t:.6g}" for t in result.targets)
