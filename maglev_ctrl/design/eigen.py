@@ -14,6 +14,7 @@ from typing import Sequence
 
 import casadi as ca
 import numpy as np
+import scipy.linalg as sla
 
 __all__ = ["EigenFunction", "RightmostEigenvalues", "GirderModeDampingRatios"]
 
@@ -40,10 +41,14 @@ class EigenFunction(ca.Callback):
         return ca.Sparsity.dense(self.n_out, 1)
 
     def eig(self, s):
-        """Eigenvalues, right eigenvectors (columns) and left ones (rows of ``V^-1``)."""
+        """Eigenvalues, right eigenvectors (columns) and left ones (rows ``w_k^H``, scaled to
+        ``w_k^H v_k = 1``; computed as left eigenvectors, not as rows of ``V^-1``, which
+        repeated eigenvalues elsewhere in the spectrum make inaccurate)."""
         A = self.A0 + sum(si * Ai for si, Ai in zip(np.asarray(s, float).ravel(), self.dA))
-        lam, V = np.linalg.eig(A)
-        return lam, V, np.linalg.inv(V)
+        lam, vl, V = sla.eig(A, left=True, right=True)
+        W = vl.conj().T
+        W = W / np.einsum("ki,ik->k", W, V)[:, None]
+        return lam, V, W
 
     def dlambda(self, V, W, k: int) -> np.ndarray:
         """``d lambda_k / d s_i`` for every i (complex)."""
