@@ -180,3 +180,36 @@ def test_rms_current_limit_is_met_and_active(current_limited):
     assert rms == pytest.approx(CURRENT_LIMIT_A, rel=1e-4)
     assert res.objective_after > 1.2489599636429458  # the unconstrained 2D redesign (test_redesign)
     assert res.table["RMS current deviation (mean over loops) [A]"]["after"] == pytest.approx(rms, rel=1e-9)
+
+
+# --------------------------------------------------------------------------- options
+@pytest.mark.parametrize("argv, words", [
+    (["--observer", "T9"], ["--observer", "'T9'", "T1, T2"]),
+    (["--observer", "T1,T1"], ["--observer", "distinct"]),
+    (["--observer-bounds", "2,3"], ["--observer-bounds", "'2,3'"]),
+    (["--guideway-positions", "0:25"], ["--guideway-positions", "'0:25'", "A:B:N"]),
+    (["--guideway-positions", "0:25:5"], ["without a guideway constraint"]),
+    (["--constraint", "guideway_zeta_min=1.5"], ["guideway_zeta_min = 1.5", "0 < zeta < 1"]),
+    (["--constraint", "voltage_rms_max_V=-1"], ["voltage_rms_max_V = -1.0", "> 0 V"]),
+    (["--constraint", "guideway_sigma_min=0.1", "--guideway", "no_such_file.toml"],
+     ["'no_such_file.toml' is not a file"]),
+])
+def test_cli_bad_redesign_options_are_one_line_exit_2(argv, words, capsys):
+    from maglev_ctrl.cli import main
+
+    rc = main(["redesign", "--model", "2d", *argv])
+    err = capsys.readouterr()
+    assert rc == 2 and err.out == "" and err.err.count("\n") == 1
+    for w in words:
+        assert w in err.err, (w, err.err)
+
+
+def test_option_parsers():
+    assert parse_observer("T1, V3") == ("T1", "V3")
+    assert parse_positions("0:25:5") == (0.0, 6.25, 12.5, 18.75, 25.0)
+    assert parse_positions("5,12.5") == (5.0, 12.5)
+    spec = redesign_spec(model="2d", observer="T1,T4", observer_bounds="0.8,1.25", guideway_positions="12.5",
+                         constraint=["guideway_zeta_min=0.01,voltage_rms_max_V=7"])
+    assert spec.variables == ("k1", "k2", "k4", "k5", "T1", "T4")
+    assert spec.observer_bounds == (0.8, 1.25) and spec.guideway_positions_m == (12.5,)
+    assert spec.guideway_zeta_min == 0.01 and spec.voltage_rms_max_V == 7.0
