@@ -109,14 +109,16 @@ def test_infeasible_problem_is_named_by_the_feasibility_phase(spec, named):
 
 
 # --------------------------------------------------------------------------- the guideway constraint
-GUIDEWAY_2D = dict(model="2d", guideway_zeta_min=0.01, guideway_sigma_min=0.05)
+GUIDEWAY_2D = dict(model="2d", observer=("T1",), guideway_zeta_min=0.006, guideway_sigma_min=0.05,
+                   current_rms_max_A=0.08)
 
 
 @pytest.fixture(scope="module")
 def guideway_2d():
-    """The 2D redesign with a loop delay of 2 ms (Table 3 then leaves span1 vertical 5
-    with a damping ratio of 0.0032 at midspan, against 0.02 structural) under the guideway
-    constraint: every girder mode's pole damped >= 0.01 at five positions over the span."""
+    """The 2D redesign of the README with a loop delay of 2 ms (Table 3 then leaves span1
+    vertical 5 with a damping ratio of 0.0032 at midspan, against 0.02 structural, and an
+    RMS current of 87 mA) under the guideway constraint (every girder mode's pole damped
+    >= 0.006 at five positions over the span) and RMS current <= 80 mA, T1 free."""
     p = _delayed(0.002)
     return redesign(RedesignSpec(**GUIDEWAY_2D), p), p
 
@@ -125,8 +127,8 @@ def guideway_2d():
 def test_guideway_constraint_holds_at_the_optimum(guideway_2d):
     """Re-checked by the guideway-stability analysis (poles and girder-mode table of the
     coupled model with the loop delay), not by the optimiser: at each constrained position
-    the least girder-mode damping is >= 0.01 (to 1e-6) and the spectral abscissa <= -0.05;
-    it was below 0.01 before, so the constraint is what moved the controller; the
+    the least girder-mode damping is >= 0.006 (to 1e-6) and the spectral abscissa <= -0.05;
+    it was below 0.006 before, so the constraint is what moved the controller; the
     rigid-track margins (single loop) are in the before/after table as the margin code
     computes them."""
     res, p = guideway_2d
@@ -140,11 +142,11 @@ def test_guideway_constraint_holds_at_the_optimum(guideway_2d):
         m = build_vehicle(p1, "2d")
         rep = gs.guideway_stability_report(gs.on_guideway_model(sc, p1, x, 0.0, model=m), [x], 0.0,
                                            margins=False, multiloop=False)
-        assert rep.least_girder_damping >= 0.01 - 1e-6, x
+        assert rep.least_girder_damping >= 0.006 - 1e-6, x
         assert rep.report.spectral_abscissa <= -0.05 + 1e-9, x
     t = res.table
-    assert t["on base_case: least girder-mode damping, worst position"]["before"] < 0.01
-    assert t["on base_case: least girder-mode damping, worst position"]["after"] >= 0.01 - 1e-6
+    assert t["on base_case: least girder-mode damping, worst position"]["before"] < 0.006
+    assert t["on base_case: least girder-mode damping, worst position"]["after"] >= 0.006 - 1e-6
     assert any(a.name.startswith("girder-mode damping on base_case") and a.multiplier > 0 for a in res.active)
     for tag, pp in (("before", p), ("after", p1)):
         lm = linear.loop_margins(with_loop_delay(build_vehicle(pp, "single_loop")))[0]

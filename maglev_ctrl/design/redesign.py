@@ -783,7 +783,7 @@ def write_controller_toml(result: "RedesignResult | PlacementResult", params: Pa
         header = (f"objective {result.objective_before:.4g} -> {result.objective_after:.4g}; active: "
                   f"{'; '.join(result.active_constraints) or 'none'}")
         source = "redesign: " + ", ".join(f"{n}={getattr(result.spec, n)!r}" for n in
-                                          ("speeds_kmh", "grade", "plates", "model", "sigma_min",
+                                          ("speeds_kmh", "grade", "plates", "model", "observer", "sigma_min",
                                            "ms_max", "current_rms_max_A", "voltage_rms_max_V",
                                            "guideway_sigma_min", "guideway_zeta_min"))
     else:
