@@ -19,7 +19,7 @@ from maglev_ctrl.config.scenario import load_scenario
 from maglev_ctrl.design.eigen import GirderModeDampingRatios, RightmostEigenvalues
 from maglev_ctrl.design.options import parse_observer, parse_positions, redesign_spec
 from maglev_ctrl.design.parametric import ControllerFamily
-from maglev_ctrl.design.redesign import RedesignSpec, guideway_positions, objective_mean_squares, redesign
+from maglev_ctrl.design.redesign import RedesignSpec, guideway_positions, redesign
 from maglev_ctrl.analysis.coupled import girder_state_names
 from maglev_ctrl.vehicle.model import build_vehicle
 

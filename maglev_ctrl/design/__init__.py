@@ -1,3 +1,5 @@
-"""Controller design: gain redesign by nonlinear programming and pole placement
-(:mod:`.redesign`), and the mapping of the command line's redesign options onto a
+"""Controller design: redesign of the gains and observer constants by nonlinear
+programming and pole placement (:mod:`.redesign`), the linear models as exact functions of
+the controller constants (:mod:`.parametric`), eigenvalue functions with exact derivatives
+(:mod:`.eigen`), and the mapping of the command line's redesign options onto a
 specification (:mod:`.options`)."""

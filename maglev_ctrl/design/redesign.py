@@ -58,7 +58,7 @@ from .parametric import GAINS, OBSERVER_CONSTANTS, ControllerFamily
 
 __all__ = ["RedesignSpec", "RedesignResult", "ActiveItem", "redesign", "objective_mean_squares",
            "affine_gain_model", "write_controller_toml", "place_loop_poles", "target_pole", "PlacementResult",
-           "check_gains", "check_observer", "IPOPT_QUIET", "GAINS", "OBSERVER_CONSTANTS"]
+           "check_gains", "check_observer", "guideway_positions", "IPOPT_QUIET", "GAINS", "OBSERVER_CONSTANTS"]
 
 
 @dataclass(frozen=True)
@@ -572,6 +572,10 @@ def redesign(spec: RedesignSpec | None = None, params: Params | None = None, ver
                     "the margin constraints" + (" on the guideway" if guideways else ""))
 
     speeds = [v / 3.6 for v in spec.speeds_kmh]
+    budget = any(getattr(spec, b[1]) is not None for b in BUDGETS)
+    if budget:  # before the objective is built: an infeasible budget is named quickly
+        full0 = _numeric_ms(model, p0, speeds, spec.grade, spec.plates)
+        _check_budget_feasible(spec, p0, model, fam, theta, s, con, full0, verbose)
     ms = _symbolic_ms(spec, p0, model, fam, theta)
     ms_fun = ca.Function("ms", [s], [ms[k] for k in MS_KEYS])
     ones = np.ones(len(names))
@@ -579,10 +583,8 @@ def redesign(spec: RedesignSpec | None = None, params: Params | None = None, ver
     J = (spec.weight_acc * ms["acc"] / binned0[0] + spec.weight_gap * ms["gap"] / binned0[1]
          + spec.weight_current * ms["current"] / binned0[2])
     scale0 = np.ones(2)
-    if any(getattr(spec, b[1]) is not None for b in BUDGETS):
-        full0 = _numeric_ms(model, p0, speeds, spec.grade, spec.plates)
+    if budget:
         scale0 = np.array([full0[k] / binned0[MS_KEYS.index(k)] for k, _, _ in BUDGETS])
-        _check_budget_feasible(spec, p0, model, fam, theta, s, con, full0, verbose)
         _budget_constraints(spec, con, ms)
     sol, status, s_opt, p_opt = _solve(spec, s, J, con, p0, theta0, verbose, on_iteration, ms_fun, scale0)
     gv = np.asarray(ca.Function("g", [s, con.p_sym], [ca.vertcat(*con.g)])(s_opt, p_opt)).ravel()
