@@ -215,3 +215,21 @@ def test_option_parsers():
     assert spec.variables == ("k1", "k2", "k4", "k5", "T1", "T4")
     assert spec.observer_bounds == (0.8, 1.25) and spec.guideway_positions_m == (12.5,)
     assert spec.guideway_zeta_min == 0.01 and spec.voltage_rms_max_V == 7.0
+
+
+def test_random_response_reads_the_delayed_model(m2):
+    """The budget's full-grid check runs the random response on the delayed model: with a
+    zero delay (explicit DelayedModel, no filter states) it is the vehicle's own response
+    (1e-12), and a 2 ms delay raises the 2D vehicle's RMS current by more than 30 % (the
+    README: 58.2 -> 87.1 mA, mean over the loops) and keeps the cabin's within 0.1 %."""
+    from maglev_ctrl.analysis.delay import DelayedModel
+
+    outs = ["bogie1.loop1.current", "cabin.acc_z"]
+    ref = random_response(m2, 300 / 3.6, outs, "normal")
+    got = random_response(DelayedModel(m2, 0.0, 4), 300 / 3.6, outs, "normal")
+    for o in outs:
+        assert got.rms[o] == pytest.approx(ref.rms[o], rel=1e-12)
+    p = _delayed(0.002)
+    d = random_response(with_loop_delay(build_vehicle(p, "2d")), 300 / 3.6, outs, "normal", p)
+    assert d.rms["bogie1.loop1.current"] > 1.3 * ref.rms["bogie1.loop1.current"]
+    assert d.rms["cabin.acc_z"] == pytest.approx(ref.rms["cabin.acc_z"], rel=1e-3)
