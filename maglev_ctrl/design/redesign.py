@@ -703,17 +703,19 @@ def _natural(kind: str, gv: np.ndarray, p_ms: float) -> float:
 
 
 def _active_set(spec: RedesignSpec, con: _Constraints, gv, sol, s_opt, pv) -> list[ActiveItem]:
-    """The constraints with a multiplier or at their bound, and the design variables on
-    their bounds, each with its value, limit, multiplier and objective change per unit."""
+    """The constraints with a row at its bound (within 1e-5 of the row's unit; an interior
+    point method leaves tiny multipliers on inactive rows, so those do not count) and the
+    design variables on their bounds, each with its value, limit, multiplier and
+    objective change per unit."""
     lam_g, lam_x = np.asarray(sol["lam_g"]).ravel(), np.asarray(sol["lam_x"]).ravel()
-    lb, ub = np.array(con.lb), np.array(con.ub)
+    lb, ub, w = np.array(con.lb), np.array(con.ub), np.array(con.weights)
     groups = np.array(con.groups)
     out = []
     for grp, (kind, limit, slope) in con.kinds.items():
         rows = np.flatnonzero(groups == grp)
         near = np.minimum(np.abs(gv[rows] - lb[rows]), np.abs(gv[rows] - ub[rows]))
         lam = float(np.abs(lam_g[rows]).sum())
-        if lam > 1e-8 or np.any(near < 1e-6 * np.maximum(1.0, np.abs(gv[rows]))):
+        if np.any(near <= 1e-5 * w[rows]):
             val = _natural(kind, gv[rows], pv[0])
             out.append(ActiveItem(grp, val * limit if kind == "rms" else val, float(limit), lam, lam * slope))
     lo, hi = _bounds(spec)
