@@ -2,6 +2,7 @@
 closed-loop eigenvalues at the margin)."""
 
 import math
+import re
 
 import control
 import numpy as np
@@ -51,7 +52,10 @@ def test_mode_labels(m3):
     for lab in ("cabin heave", "cabin pitch", "cabin roll", "cabin yaw", "cabin lateral"):
         assert lab in labels
     assert any(lab.startswith("levitation loop") for lab in labels)
-    assert any(lab == "bogie1 lateral" or lab == "bogie1 yaw" for lab in labels)
+    # the four bogies are alike, so their lateral/yaw modes come in nearly repeated groups whose
+    # eigenvectors LAPACK may rotate within the group (it does with one BLAS thread): the label
+    # names one bogie or the bogies moving together, whichever the basis shows
+    assert any(re.fullmatch(r"bogies? [1-4+]+ (lateral|yaw)( \([+\- ]+\))?", lab) for lab in labels), labels
     assert len(pl) == 146
 
 
