@@ -4,9 +4,11 @@
    RK4 map of its LTI model in modal coordinates (:class:`~.kernel.GroundSolver`), or,
    for a nonlinear magnet or a loop delay, by the compiled vehicle-only RK4 step
    (:class:`~.kernel.CompiledGround`);
-2. while any vehicle may be on a span, the vehicles there and every girder mode run
-   together through the compiled RK4 steps of the coupled model (chunks of :data:`CHUNK`
-   steps, support crossings made step boundaries);
+2. while any vehicle may be on a span, the vehicles there and the girder modes of the
+   segment's window (:mod:`.window`) run together through the compiled RK4 steps of the
+   coupled model of that window (chunks of :data:`CHUNK` steps, support crossings made
+   step boundaries); the modes outside the window take the same RK4 steps unloaded
+   (:class:`~.window.FreeRK4`), so the result is that of every mode in the kernel;
 3. between and after, the girder modes vibrate freely in closed form
    (:meth:`~maglev_ctrl.guideway.modal.ModalModel.free_vibration`, exact).
 
@@ -64,10 +66,12 @@ def sigint_deferred() -> Iterator[list[bool]]:
 class FixedStepLoop:
     """One fixed-step run over a plan's time line (see the module text)."""
 
-    def __init__(self, plan, inputs, recorder: Recorder, coupled, chunk, ground,
+    def __init__(self, plan, inputs, recorder: Recorder, kernels: dict, ground,
                  progress: Callable[[int], None], delay=None):
+        """``kernels``: for the first unit of every segment's girder window, the
+        :class:`~.window.GirderWindow`, its coupled model and its compiled chunk."""
         self.plan, self.inputs, self.rec = plan, inputs, recorder
-        self.coupled, self.chunk, self.ground = coupled, chunk, ground
+        self.kernels, self.ground = kernels, ground
         self.progress = progress
         self.delay = delay  # the DelayLine, None without a loop delay
         Nv, nm = plan.sc.n_vehicles, plan.n_modes
@@ -83,15 +87,14 @@ class FixedStepLoop:
         """A parked run (speed 0) starts from the static state of the vehicles on the
         sagging girder, plus ``mode_velocity`` on the girder mode ``mode_index``."""
         plan = self.plan
-        act = [i for i, (a, b) in enumerate(plan.timeline.windows) if a < b]
-        if self.coupled is not None and act:
-            nx, nm, K = self.nxe, plan.n_modes, plan.timeline.slots
-            X0pos = np.full(K, FAR)
-            X0pos[:len(act)] = plan.X0[act]
-            X = self.coupled.static_state(self.coupled.parameter_vector(0.0, X0pos, plan.modal_parameters()))
-            for s, i in enumerate(act):
+        if plan.timeline.segments:  # one segment: the parked vehicles on their window
+            seg = plan.timeline.segments[0]
+            win, cm, _ = self.kernels[seg.first_unit]
+            nx, nw, K = self.nxe, cm.nm, plan.timeline.slots
+            X = cm.static_state(self._parameters(cm, win, seg, 0.0))
+            for s, i in enumerate(seg.active):
                 self.xv[i] = X[s * nx:(s + 1) * nx]
-            self.q, self.qd = X[nx * K:nx * K + nm], X[nx * K + nm:]
+            self.q[win.index], self.qd[win.index] = X[nx * K:nx * K + nw], X[nx * K + nw:]
         if mode_index is not None:
             self.qd[mode_index] += mode_velocity
 
@@ -169,32 +172,46 @@ class FixedStepLoop:
         Uf[:Ua.shape[0]] = Ua
         return tt, hh, Uf
 
-    def coupled_segment(self, seg) -> None:
-        """Vehicles ``seg.active`` and the girder modes together over steps [n0, n1)."""
-        plan, rec = self.plan, self.rec
-        h, nx, nm, n_rec = plan.sc.dt_s, self.nxe, plan.n_modes, self.coupled.n_rec
-        act, K = seg.active, plan.timeline.slots
+    def _parameters(self, cm, win, seg, speed: float) -> np.ndarray:
+        """The runtime parameters of a segment: its vehicles in the first slots (the others
+        far away) and the data of its window's units."""
+        K = self.plan.timeline.slots
         X0pos = np.full(K, FAR)
-        X0pos[:len(act)] = plan.X0[list(act)]
-        P = self.coupled.parameter_vector(plan.sc.speed, X0pos, plan.modal_parameters())
+        X0pos[:len(seg.active)] = self.plan.X0[list(seg.active)]
+        return cm.parameter_vector(speed, X0pos, win.sub.runtime_parameters())
+
+    def coupled_segment(self, seg) -> None:
+        """Vehicles ``seg.active`` and the modes of the segment's girder window together over
+        steps [n0, n1); the other modes take the same steps unloaded."""
+        plan, rec = self.plan, self.rec
+        act, K = seg.active, plan.timeline.slots
+        win, cm, chunk = self.kernels[seg.first_unit]
+        h, nx, nm, n_rec = plan.sc.dt_s, self.nxe, plan.n_modes, cm.n_rec
+        idx, free, nw = win.index, win.free, cm.nm
+        P = self._parameters(cm, win, seg, plan.sc.speed)
         ts, hs, on_grid = plan.timeline.substeps(seg.n0, seg.n1, act)
         j = 0
         while j < len(ts):
             self._check()
             k = min(CHUNK, len(ts) - j)
             tt, hh, Uf = self._chunk_inputs(ts, hs, j, k, act, K)
-            Xin = np.concatenate([*(self.xv[i] for i in act), np.zeros(nx * (K - len(act))), self.q, self.qd])
+            Xin = np.concatenate([*(self.xv[i] for i in act), np.zeros(nx * (K - len(act))), self.q[idx],
+                                  self.qd[idx]])
             extra = [self.delay.weights(tt, hh[0], np.r_[on_grid[j:j + k], np.zeros(CHUNK - k, bool)])] \
                 if self.delay else []
-            Xe, Y, G = self.chunk(Xin, tt[None, :], hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2], P, *extra)
+            Xe, Y, G = chunk(Xin, tt[None, :], hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2], P, *extra)
             keep = np.flatnonzero(on_grid[j:j + k])
             Xe, Y, G = Xe.full().ravel(), Y.full()[:, keep], G.full()[:, keep]
+            qf, qdf, Qf, QDDf = win.free_steps.run(self.q[free], self.qd[free], hs[j:j + k])
             if len(keep):
                 n = int(round(ts[j + keep[0]] / h))
                 for s, i in enumerate(act):
                     rec.store_vehicle(i, n, Y[s * n_rec:(s + 1) * n_rec])
-                rec.store_girder(n, G[:nm], G[nm:])
-            self.q, self.qd = Xe[nx * K:nx * K + nm], Xe[nx * K + nm:]
+                Q, QDD = np.empty((nm, len(keep))), np.empty((nm, len(keep)))
+                Q[idx], QDD[idx], Q[free], QDD[free] = G[:nw], G[nw:], Qf[:, keep], QDDf[:, keep]
+                rec.store_girder(n, Q, QDD)
+            self.q[idx], self.qd[idx] = Xe[nx * K:nx * K + nw], Xe[nx * K + nw:]
+            self.q[free], self.qd[free] = qf, qdf
             for s, i in enumerate(act):
                 self.xv[i] = Xe[s * nx:(s + 1) * nx]
             j += k

@@ -8,7 +8,9 @@ reuses) the compiled coupled model and integrates it on one time line in three p
    (it sees only the known irregularity) by the exact RK4 map of its LTI model in modal
    coordinates; the girders are at rest or vibrate freely;
 2. from the moment the first point reaches a span until the last one has left, vehicles
-   and girder modes are integrated together by the compiled classical RK4 steps;
+   and the girder modes of the units they touch (a window of consecutive units,
+   :mod:`.window`) are integrated together by the compiled classical RK4 steps; the other
+   units' modes take the same RK4 steps unloaded;
 3. between and afterwards the girder modes vibrate freely, in closed form (the exact
    damped free vibration of each mode, not an RK4 approximation).
 
@@ -21,7 +23,7 @@ each step decides "on a span" at its middle, so RK4 keeps its fourth order throu
 and exit and the result does not depend on where a crossing falls within a step.
 
 The parts: :mod:`.plan` (checks, layout, memory estimate), :mod:`.timeline`,
-:mod:`.inputs` (irregularity under every point), :mod:`.girder_output`, :mod:`.run_loop`,
+:mod:`.inputs` (irregularity under every point), :mod:`.girder_output`, :mod:`.window`, :mod:`.run_loop`,
 :mod:`.assemble` (the result, shared with the CVODES path :mod:`.cvodes`).
 """
 
@@ -46,6 +48,7 @@ from .kernel import CoupledModel, coupled_model, ground_solver
 from .plan import RunPlan, SimulationError, build_layout, check_run, initial_mode_index, rk4_step_limit
 from .results import SimulationResult
 from .run_loop import CHUNK, FixedStepLoop, sigint_deferred
+from .window import GirderWindow
 
 __all__ = ["run", "Simulation", "rk4_step_limit", "SimulationError", "build_layout", "check_run"]
 
@@ -92,14 +95,28 @@ class Simulation:
         return self.plan.timeline.crossing_times(vehicles)
 
     def coupled_model(self) -> CoupledModel | None:
-        """The coupled model for this simulation's number of vehicle slots (None if no
-        vehicle ever reaches a span)."""
+        """The coupled model of every girder mode of the layout for this simulation's number
+        of vehicle slots (None if no vehicle ever reaches a span).  The fixed-step run
+        integrates the same system window by window (:meth:`window_kernels`)."""
         slots = self.plan.timeline.slots
         if slots == 0:
             return None
         delay = self.plan.delay
         return coupled_model(self.model, slots, self.modes, self.p["guideway.torsion_coupling"],
                              self.plan.kernel_outputs, delay.capacity if delay else 0)
+
+    def window_kernels(self) -> dict[int, tuple[GirderWindow, CoupledModel, object]]:
+        """For the first unit of every coupled segment's girder window: the
+        :class:`~.window.GirderWindow`, the coupled model of its units and its compiled
+        chunk of :data:`~.run_loop.CHUNK` steps (one model and one compiled code for all
+        windows of one structure)."""
+        tl, out = self.plan.timeline, {}
+        for first in sorted({seg.first_unit for seg in tl.segments}):
+            win = GirderWindow(self.modes, first, tl.window_units)
+            cm = coupled_model(self.model, tl.slots, win.sub, self.p["guideway.torsion_coupling"],
+                               self.plan.kernel_outputs, self.plan.delay.capacity if self.plan.delay else 0)
+            out[first] = (win, cm, cm.chunk(CHUNK, self.compiled))
+        return out
 
     def run(self, on_progress: Callable[[float], None] | None = None) -> SimulationResult:
         """Integrate; ``on_progress(fraction)`` is called as the run advances (raising
@@ -109,12 +126,11 @@ class Simulation:
         plan, h = self.plan, self.sc.dt_s
         t0 = _time.perf_counter()
         with sigint_deferred() as flag:  # SIGINT stops the run between compiled calls
-            cm = self.coupled_model()
-            chunk = cm.chunk(CHUNK, self.compiled) if cm else None
+            kernels = self.window_kernels()
             ground = ground_solver(self.model, h, plan.kernel_outputs, plan.delay, self.compiled)
             t_build = _time.perf_counter() - t0
             rec = Recorder(plan, self.girder.maps())
-            loop = FixedStepLoop(plan, self.inputs, rec, cm, chunk, ground, self._reporter(on_progress), plan.delay)
+            loop = FixedStepLoop(plan, self.inputs, rec, kernels, ground, self._reporter(on_progress), plan.delay)
             if self.sc.speed == 0:  # a parked run starts at rest on the sagging girder
                 loop.start_parked(initial_mode_index(self.sc, self.modes), self.sc.initial_mode_velocity)
             complete = loop.run(flag)

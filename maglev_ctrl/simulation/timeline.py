@@ -1,5 +1,14 @@
-"""The time line of a run: when each vehicle may be on a span, the coupled segments, and
-the support crossings that are made step boundaries.
+"""The time line of a run: when each vehicle may be on a span, the coupled segments, the
+girder window of each segment, and the support crossings that are made step boundaries.
+
+Girder windows: within a coupled segment only the units (spans) that some coupled vehicle
+may touch need to be integrated with the vehicles.  Each segment therefore names a
+*window*, ``window_units`` consecutive units of the layout that hold every unit touched
+during the segment; the compiled step is built for the window's units only (the same code
+for every window of one span type, whatever the layout's length), and the other units
+vibrate freely.  ``window_units`` is the largest number of consecutive units any vehicle
+group touches at once; a segment is cut wherever the units touched since its start no
+longer fit in one window.
 
 A magnet or sensor crossing a span end sees the deflected girder's slope jump from
 ``phi'(0) q`` to 0: the right-hand side is not smooth there.  A fixed step that straddles
@@ -24,11 +33,13 @@ __all__ = ["Timeline", "Segment"]
 
 @dataclass(frozen=True)
 class Segment:
-    """Steps ``[n0, n1)`` during which the vehicles ``active`` may be on spans."""
+    """Steps ``[n0, n1)`` during which the vehicles ``active`` may be on spans, integrated
+    with the girder window of units ``first_unit .. first_unit + window_units - 1``."""
 
     n0: int
     n1: int
     active: tuple[int, ...]
+    first_unit: int = 0
 
 
 @dataclass(frozen=True)
@@ -43,6 +54,7 @@ class Timeline:
     span_ends: np.ndarray  # every span start and end, m
     point_offsets: np.ndarray  # distinct magnet/sensor offsets from the vehicle centre, m
     X0: np.ndarray
+    window_units: int = 0  # units in every girder window (0: no coupled segment)
 
     @classmethod
     def empty(cls, n_steps: int, n_vehicles: int) -> "Timeline":
@@ -55,18 +67,15 @@ class Timeline:
         if layout is None or layout.n_spans == 0:
             return cls(n_steps, h, speed, ((n_steps, n_steps),) * len(X0), (), np.zeros(0), np.zeros(0), X0)
         rear, front = iface.extent
-        s0 = float(layout.span_starts[0])
-        s1 = float(layout.span_end(layout.n_spans - 1))
-        windows = []
-        if speed == 0:  # a parked run: a vehicle touching a span is on it for the whole run
-            windows = [(0, n_steps) if (x0 + front >= s0 and x0 + rear < s1) else (n_steps, n_steps) for x0 in X0]
-        for x0 in (X0 if speed else ()):  # one step of margin each side
-            n_in = max(0, min(n_steps, int(math.floor((s0 - (x0 + front)) / speed / h)) - 1))
-            n_out = max(n_in, min(n_steps, int(math.ceil((s1 - (x0 + rear)) / speed / h)) + 1))
-            windows.append((n_in, n_out))
-        ends = np.unique(np.concatenate([layout.span_starts, [layout.span_end(s) for s in range(layout.n_spans)]]))
+        starts = np.asarray(layout.span_starts, float)
+        ends = np.array([layout.span_end(s) for s in range(layout.n_spans)])
+        windows = [_window(n_steps, h, speed, x0 + rear, x0 + front, starts[0], ends[-1]) for x0 in X0]
+        touch = [[_window(n_steps, h, speed, x0 + rear, x0 + front, a, b) for a, b in zip(starts, ends)]
+                 for x0 in X0]
+        segments, k_units = _windowed(_segments(windows), touch, layout.n_spans)
+        span_ends = np.unique(np.concatenate([starts, ends]))
         offs = np.unique(np.round(np.concatenate([iface.magnet_x, iface.sensor_x]), 12))
-        return cls(n_steps, h, speed, tuple(windows), _segments(windows), ends, offs, np.asarray(X0, float))
+        return cls(n_steps, h, speed, tuple(windows), segments, span_ends, offs, np.asarray(X0, float), k_units)
 
     @property
     def slots(self) -> int:
@@ -113,3 +122,52 @@ def _segments(windows: Sequence[tuple[int, int]]) -> tuple[Segment, ...]:
     for a, b in zip(ev[:-1], ev[1:]):
         segs.append(Segment(a, b, tuple(i for i, (ni, no) in enumerate(windows) if ni <= a < no)))
     return tuple(segs)
+
+
+def _window(n_steps: int, h: float, speed: float, rear: float, front: float, a: float, b: float
+            ) -> tuple[int, int]:
+    """Steps ``[n_in, n_out)`` during which a vehicle whose points span ``[rear, front]`` at
+    t = 0 may have a point on ``[a, b)`` (one step of margin each side); a parked vehicle
+    touching it is on it for the whole run."""
+    if speed == 0:
+        return (0, n_steps) if (front >= a and rear < b) else (n_steps, n_steps)
+    n_in = max(0, min(n_steps, int(math.floor((a - front) / speed / h)) - 1))
+    n_out = max(n_in, min(n_steps, int(math.ceil((b - rear) / speed / h)) + 1))
+    return n_in, n_out
+
+
+def _touched(segment: Segment, touch: Sequence[Sequence[tuple[int, int]]]) -> list[tuple[int, int, set]]:
+    """The segment cut at every edge of a unit window of its vehicles: ``(n0, n1, units
+    touched)`` for each piece."""
+    cuts = {segment.n0, segment.n1}
+    for i in segment.active:
+        for a, b in touch[i]:
+            cuts.update(n for n in (a, b) if segment.n0 < n < segment.n1 and a < b)
+    ev = sorted(cuts)
+    return [(a, b, {u for i in segment.active for u, (ni, no) in enumerate(touch[i]) if ni <= a < no})
+            for a, b in zip(ev[:-1], ev[1:])]
+
+
+def _windowed(segments: Sequence[Segment], touch: Sequence[Sequence[tuple[int, int]]], n_units: int
+              ) -> tuple[tuple[Segment, ...], int]:
+    """The segments cut so that the units touched in each fit one window of consecutive
+    units, each with its window's first unit; and the window size (the widest range of
+    units touched at once)."""
+    pieces = [_touched(seg, touch) for seg in segments]
+    k = max([max(u) - min(u) + 1 for p in pieces for _, _, u in p if u], default=1)
+    out: list[Segment] = []
+    for seg, parts in zip(segments, pieces):
+        n0, units = seg.n0, set()
+        for a, b, u in parts:
+            merged = units | u
+            if merged and max(merged) - min(merged) + 1 > k:
+                out.append(Segment(n0, a, seg.active, _first_unit(units, k, n_units)))
+                n0, merged = a, set(u)
+            units = merged
+        out.append(Segment(n0, seg.n1, seg.active, _first_unit(units, k, n_units)))
+    return tuple(out), k
+
+
+def _first_unit(units: set, k: int, n_units: int) -> int:
+    """First unit of the k-unit window that holds ``units`` (inside the layout)."""
+    return min(min(units, default=0), n_units - k)

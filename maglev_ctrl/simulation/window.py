@@ -1,0 +1,83 @@
+"""Girder windows: the units a coupled segment integrates with the vehicles, and the free
+RK4 steps of every other unit.
+
+A coupled segment (:class:`~.timeline.Segment`) integrates its vehicles with the modes of a
+window of consecutive units only (:class:`GirderWindow`: the sub-modal-model of those
+units and where its modes sit in the layout's flat modal vector).  The compiled step of a
+window depends on the window's structure (unit types and mode counts), not on where the
+window lies or on how long the layout is: a 10-span layout of one span type runs the
+code of a 2-span one.
+
+The modes outside the window carry no load during the segment.  They take the same
+classical RK4 steps as the compiled kernel would give them (:class:`FreeRK4`): for a mode
+``q'' + 2 zeta omega q' + omega^2 q = 0`` one RK4 step of length h multiplies each
+eigen-coordinate by ``R(h lambda)``, ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``, with
+``lambda = -zeta omega + i omega sqrt(1 - zeta^2)``; so a windowed run equals the run of
+every mode in the kernel to rounding, step splits at support crossings included.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..guideway.modal import ModalModel
+
+__all__ = ["GirderWindow", "FreeRK4", "rk4_factor"]
+
+
+def rk4_factor(z: np.ndarray) -> np.ndarray:
+    """The classical RK4 step's growth factor ``R(z)`` for ``z = h lambda`` (the stability
+    polynomial of the scheme the compiled kernel runs)."""
+    return 1 + z * (1 + z * (0.5 + z * (1 / 6 + z / 24)))
+
+
+class GirderWindow:
+    """Units ``first .. first + count - 1`` of ``modes``: their sub-modal-model ``sub`` and
+    the flat indices ``index`` of its modes in ``modes`` (``free``: all other modes)."""
+
+    def __init__(self, modes: ModalModel, first: int, count: int):
+        if not (0 <= first and count >= 1 and first + count <= modes.n_units):
+            raise ValueError(f"girder window of units {first}..{first + count - 1}; the layout has "
+                             f"{modes.n_units} units")
+        self.first, self.count = int(first), int(count)
+        units = range(self.first, self.first + self.count)
+        self.sub = ModalModel([modes.units[u] for u in units], modes.starts[self.first:self.first + self.count],
+                              modes.families)
+        # both flat vectors are ordered by family, then unit, then the provider's order, so
+        # the window's modes are the layout's modes on its units, in index order
+        self.index = np.array([m.index for m in modes.modes if m.span in units], dtype=int)
+        mine = [(m.span - self.first, m.family, m.n, m.omega) for m in (modes.modes[i] for i in self.index)]
+        if mine != [(m.span, m.family, m.n, m.omega) for m in self.sub.modes]:
+            raise RuntimeError("internal error: the window's modes are not the layout's modes on its units")
+        self.free = np.setdiff1d(np.arange(modes.n_modes), self.index)
+        self.free_steps = FreeRK4(modes.omegas[self.free], modes.zetas[self.free])
+
+    def structure_key(self) -> tuple:
+        """What a compiled kernel of this window bakes in (the sub-model's structure)."""
+        return self.sub.structure_key()
+
+
+class FreeRK4:
+    """Classical RK4 steps of unloaded damped modes (under-damped: ``0 <= zeta < 1``),
+    computed in their eigen-coordinates (see the module text)."""
+
+    def __init__(self, omega: np.ndarray, zeta: np.ndarray):
+        omega, zeta = np.asarray(omega, float), np.asarray(zeta, float)
+        if np.any(zeta >= 1) or np.any(zeta < 0):
+            raise ValueError(f"free RK4 steps: damping ratios {zeta[(zeta >= 1) | (zeta < 0)]}; expected "
+                             f"0 <= zeta < 1 (under-damped modes)")
+        self.omega, self.zeta = omega, zeta
+        self.lam = -zeta * omega + 1j * omega * np.sqrt(1 - zeta ** 2)
+
+    def run(self, q: np.ndarray, qd: np.ndarray, hs: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Steps of lengths ``hs`` from ``(q, q')``: ``(q_end, q'_end, Q, QDD)`` with ``Q``,
+        ``QDD`` (modes x steps) the displacement and acceleration at the start of each step
+        (as the kernel records them)."""
+        lam = self.lam[:, None]
+        z0 = (qd - np.conj(self.lam) * q) / (2j * self.lam.imag)  # q = 2 Re z, q' = 2 Re(lambda z)
+        Z = z0[:, None] * np.cumprod(rk4_factor(lam * np.asarray(hs, float)[None, :]), axis=1)
+        Zs = np.hstack([z0[:, None], Z[:, :-1]])
+        Q, QD = 2 * Zs.real, 2 * (lam * Zs).real
+        QDD = -2 * (self.zeta * self.omega)[:, None] * QD - (self.omega ** 2)[:, None] * Q
+        return 2 * Z[:, -1].real, 2 * (self.lam * Z[:, -1]).real, Q, QDD
