@@ -63,7 +63,9 @@ class Timeline:
 
     @classmethod
     def of(cls, layout: Layout | None, iface: VehicleInterface, X0: np.ndarray, speed: float, h: float,
-           n_steps: int) -> "Timeline":
+           n_steps: int, min_window: int = 1) -> "Timeline":
+        """The time line of vehicles starting at ``X0`` over ``layout``; the girder windows
+        hold at least ``min_window`` units (``layout.n_spans``: every mode in the kernel)."""
         if layout is None or layout.n_spans == 0:
             return cls(n_steps, h, speed, ((n_steps, n_steps),) * len(X0), (), np.zeros(0), np.zeros(0), X0)
         rear, front = iface.extent
@@ -72,7 +74,7 @@ class Timeline:
         windows = [_window(n_steps, h, speed, x0 + rear, x0 + front, starts[0], ends[-1]) for x0 in X0]
         touch = [[_window(n_steps, h, speed, x0 + rear, x0 + front, a, b) for a, b in zip(starts, ends)]
                  for x0 in X0]
-        segments, k_units = _windowed(_segments(windows), touch, layout.n_spans)
+        segments, k_units = _windowed(_segments(windows), touch, layout.n_spans, min_window)
         span_ends = np.unique(np.concatenate([starts, ends]))
         offs = np.unique(np.round(np.concatenate([iface.magnet_x, iface.sensor_x]), 12))
         return cls(n_steps, h, speed, tuple(windows), segments, span_ends, offs, np.asarray(X0, float), k_units)
@@ -148,13 +150,14 @@ def _touched(segment: Segment, touch: Sequence[Sequence[tuple[int, int]]]) -> li
             for a, b in zip(ev[:-1], ev[1:])]
 
 
-def _windowed(segments: Sequence[Segment], touch: Sequence[Sequence[tuple[int, int]]], n_units: int
-              ) -> tuple[tuple[Segment, ...], int]:
+def _windowed(segments: Sequence[Segment], touch: Sequence[Sequence[tuple[int, int]]], n_units: int,
+              min_window: int = 1) -> tuple[tuple[Segment, ...], int]:
     """The segments cut so that the units touched in each fit one window of consecutive
     units, each with its window's first unit; and the window size (the widest range of
-    units touched at once)."""
+    units touched at once, at least ``min_window``, at most ``n_units``)."""
     pieces = [_touched(seg, touch) for seg in segments]
-    k = max([max(u) - min(u) + 1 for p in pieces for _, _, u in p if u], default=1)
+    k = max([max(u) - min(u) + 1 for p in pieces for _, _, u in p if u] + [min_window], default=1)
+    k = min(k, n_units)
     out: list[Segment] = []
     for seg, parts in zip(segments, pieces):
         n0, units = seg.n0, set()

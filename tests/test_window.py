@@ -1,0 +1,170 @@
+"""Girder windows: a coupled segment integrates only the units its vehicles touch, the
+other modes take the same RK4 steps unloaded, so a windowed run equals the run of every
+mode in the kernel; and one compiled kernel serves every layout of one span type."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from maglev_ctrl.guideway.modal import on_unit
+from maglev_ctrl.simulation.codegen import compiler_available
+from maglev_ctrl.simulation.plan import check_run
+from maglev_ctrl.simulation.simulate import Simulation
+from maglev_ctrl.simulation.timeline import Timeline
+from maglev_ctrl.simulation.window import FreeRK4, GirderWindow
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_free_rk4_is_the_stepwise_rk4_of_each_mode():
+    """The eigen-coordinate form of the unloaded RK4 steps against classical RK4 written
+    out stage by stage on ``(q, q')`` (steps of unequal length, as at support crossings;
+    omega h up to 2.5, near the scheme's limit): agreement to 1e-12 of the initial size."""
+    rng = np.random.default_rng(3)
+    omega = np.array([30.0, 500.0, 2400.0, 4900.0])
+    zeta = np.array([0.0, 0.02, 0.05, 0.3])
+    q0, v0 = rng.normal(size=4), 100 * rng.normal(size=4)
+    hs = np.full(300, 5e-4)
+    hs[[7, 8, 120, 121]] = [1e-4, 4e-4, 3.3e-4, 1.7e-4]
+    q, v = q0.copy(), v0.copy()
+    Q, QDD = [], []
+
+    def f(q, v):
+        return v, -2 * zeta * omega * v - omega ** 2 * q
+
+    for h in hs:
+        Q.append(q.copy())
+        QDD.append(f(q, v)[1])
+        k1 = f(q, v)
+        k2 = f(q + h / 2 * k1[0], v + h / 2 * k1[1])
+        k3 = f(q + h / 2 * k2[0], v + h / 2 * k2[1])
+        k4 = f(q + h * k3[0], v + h * k3[1])
+        q = q + h / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+        v = v + h / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+    qe, ve, Qf, QDDf = FreeRK4(omega, zeta).run(q0, v0, hs)
+    scale = np.abs(q0).max(), np.abs(v0).max()
+    np.testing.assert_allclose(Qf, np.array(Q).T, rtol=0, atol=1e-12 * scale[0])
+    np.testing.assert_allclose(qe, q, rtol=0, atol=1e-12 * scale[0])
+    np.testing.assert_allclose(ve, v, rtol=0, atol=1e-12 * scale[1])
+    np.testing.assert_allclose(QDDf, np.array(QDD).T, rtol=0, atol=1e-12 * np.abs(QDD).max())
+
+
+def test_window_modes_are_the_layouts_modes_on_its_units(short):
+    """A window's sub-model holds exactly the modes of its units, with their frequencies,
+    and its index and free lists partition the layout's modes."""
+    plan = check_run(short.scenario(**{"layout.n_spans": 4}))
+    win = GirderWindow(plan.modes, 1, 2)
+    assert win.sub.n_modes == 60 and len(win.index) == 60
+    assert sorted(np.concatenate([win.index, win.free])) == list(range(plan.modes.n_modes))
+    assert {plan.modes.modes[i].span for i in win.index} == {1, 2}
+    np.testing.assert_array_equal(win.sub.omegas, plan.modes.omegas[win.index])
+    with pytest.raises(ValueError, match="the layout has 4 units"):
+        GirderWindow(plan.modes, 3, 2)
+
+
+@pytest.mark.parametrize("n_vehicles", [1, 10])
+def test_every_touched_unit_is_in_the_segments_window(short, n_vehicles):
+    """Geometry of the windows on 10 spans (3D vehicle, 40 km/h; a 10-vehicle train): at
+    both ends and the middle of every step of every coupled segment, each magnet and
+    sensor of each vehicle of the segment is on no span or on one inside the segment's
+    window; the window has 2 units for one vehicle and every segment of a uniform layout
+    has the same window structure."""
+    plan = check_run(short.scenario(speed_kmh=40.0, n_vehicles=n_vehicles, vehicle_spacing_m=12.1,
+                                    **{"layout.n_spans": 10}))
+    tl, lay, iface = plan.timeline, plan.layout, plan.iface
+    offs = np.concatenate([iface.magnet_x, iface.sensor_x])
+    assert tl.window_units == 2 if n_vehicles == 1 else tl.window_units < lay.n_spans
+    assert len({GirderWindow(plan.modes, s.first_unit, tl.window_units).structure_key()
+                for s in tl.segments}) == 1
+    covered = 0
+    for seg in tl.segments:
+        t = np.arange(seg.n0, seg.n1 + 0.5, 0.5) * tl.h
+        for i in seg.active:
+            x = tl.X0[i] + offs[:, None] + tl.speed * t[None, :]
+            for u in range(lay.n_spans):
+                on = on_unit(x, lay.span_starts[u], lay.spans[u].length).astype(bool)
+                inside = seg.first_unit <= u < seg.first_unit + tl.window_units
+                assert inside or not on.any(), (seg, i, u)
+                covered += int(on.sum())
+    assert covered > 0
+    # the segments tile the steps from the first vehicle window's start to the last one's end
+    assert all(a.n1 == b.n0 for a, b in zip(tl.segments[:-1], tl.segments[1:]))
+    assert tl.segments[0].n0 == min(a for a, _ in tl.windows) and tl.segments[-1].n1 == max(b for _, b in tl.windows)
+
+
+def _all_modes(sim: Simulation) -> Simulation:
+    """The same simulation with one window of every unit (every mode in the kernel)."""
+    p = sim.plan
+    p.timeline = Timeline.of(p.layout, p.iface, p.X0, p.sc.speed, p.sc.dt_s, p.n_steps, min_window=p.layout.n_spans)
+    return sim
+
+
+@pytest.mark.parametrize("model, n_vehicles, n_spans", [("2d", 2, 4), pytest.param("3d", 1, 3, marks=pytest.mark.slow)])
+def test_windowed_run_equals_the_all_modes_run(short, model, n_vehicles, n_spans):
+    """Normal irregularity at 300 km/h, the 3D vehicle over three spans (2-unit windows)
+    and two 2D vehicles 30 m apart over four (3-unit windows): the windowed run and the
+    run with every mode in the kernel agree in every girder and vehicle channel to 1e-10
+    of the channel's largest value."""
+    sc = short.scenario(model=model, n_vehicles=n_vehicles, vehicle_spacing_m=30.0,
+                        **{"layout.n_spans": n_spans, "output.vehicle_channels": ["gaps", "currents", "cabin"]})
+    win, ref = Simulation(sc), _all_modes(Simulation(sc))
+    assert win.plan.timeline.window_units == n_spans - 1
+    assert len({s.first_unit for s in win.plan.timeline.segments}) == 2
+    assert ref.plan.timeline.window_units == n_spans
+    a, b = win.run(), ref.run()
+    assert a.names() == b.names()
+    worst = 0.0
+    for name in a.names():
+        scale = np.abs(b[name]).max()
+        if scale == 0:
+            assert np.all(a[name] == 0), name
+            continue
+        worst = max(worst, np.abs(a[name] - b[name]).max() / scale)
+    assert worst <= 1e-10
+    for key in ("girder_midspan_deflection_max_m", "gap_deviation_max_m", "cabin_acceleration_max_ms2"):
+        assert a.summary[key] == pytest.approx(b.summary[key], rel=1e-10)
+
+
+_COUNT = textwrap.dedent("""
+    import json, sys
+    from pathlib import Path
+    from maglev_ctrl.config.scenario import load_scenario
+    from maglev_ctrl.simulation.codegen import cache_dir
+    from maglev_ctrl.simulation.simulate import Simulation
+    counts = []
+    for ov in json.loads(sys.argv[1]):
+        Simulation(load_scenario(overrides=ov), compiled=True).run()
+        counts.append(len(list(cache_dir().glob("*.so"))))
+    print(json.dumps(counts))
+""")
+
+
+@pytest.mark.slow
+def test_compiles_once_per_window_structure(tmp_path):
+    """Compiled-code cache entries in a fresh cache over a run sequence (2D, 300 km/h,
+    short run-in/out): one span (1 entry), two spans (a 2-unit window: +1), ten spans
+    (+0), two spans at 150 km/h (+0), three vehicles on ten spans (more vehicle slots:
+    +1) and ten spans again at 250 km/h with three vehicles (+0)."""
+    if compiler_available() is None:
+        pytest.skip("no C compiler: nothing is compiled")
+    base = {"scenario.model": "2d", "scenario.layout.run_in_m": 5.0, "scenario.layout.run_out_m": 5.0,
+            "scenario.output.vehicle_channels": ["gaps"]}
+    runs = [{"scenario.layout.n_spans": 1}, {"scenario.layout.n_spans": 2}, {"scenario.layout.n_spans": 10},
+            {"scenario.layout.n_spans": 2, "scenario.speed_kmh": 150.0},
+            {"scenario.layout.n_spans": 10, "scenario.n_vehicles": 3, "scenario.vehicle_spacing_m": 30.0},
+            {"scenario.layout.n_spans": 10, "scenario.n_vehicles": 3, "scenario.vehicle_spacing_m": 30.0,
+             "scenario.speed_kmh": 250.0}]
+    env = {**os.environ, "MAGLEV_CTRL_CACHE": str(tmp_path), "PYTHONPATH": str(ROOT)}
+    env.pop("MAGLEV_CTRL_NO_COMPILE", None)
+    out = subprocess.run([sys.executable, "-c", _COUNT, json.dumps([{**base, **r} for r in runs])], env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 2, 2, 2, 3, 3]
