@@ -37,6 +37,7 @@ class Recorder:
         self.vehicle = np.zeros((plan.sc.n_vehicles, len(plan.record), n_keep))
         self.maps = girder_maps
         self.girder = {name: np.zeros(n_keep) for name in girder_maps}
+        self._nonzero: dict[str, np.ndarray] = {}
         self.stats: dict[str, list] = {}  # name -> [max, min, t_max, t_min]
         self.magnets = MagnetTracker(plan)  # validity figure, saturation, contact events
 
@@ -74,8 +75,11 @@ class Recorder:
     def store_girder(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
         """Girder channels from the modal histories q, q'' (modes x steps) from step n0."""
         for name, (src, row) in self.maps.items():
+            nz = self._nonzero.get(name)
+            if nz is None:  # a channel reads the modes of its own unit only
+                nz = self._nonzero[name] = np.flatnonzero(row)
             # an explicit column sum: each sample independent of how many are computed at once
-            vals = (row[:, None] * (Q if src == "q" else QDD)).sum(axis=0)
+            vals = (row[nz, None] * (Q if src == "q" else QDD)[nz]).sum(axis=0)
             self.track(name, vals, n0)
             loc, idx = self._keep(n0, n0 + len(vals))
             self.girder[name][idx] = vals[loc]

@@ -14,10 +14,11 @@ from typing import Sequence
 import numpy as np
 
 from ..guideway.layout import Layout
-from ..guideway.modal import ModalModel
+from ..guideway.modal import ModalModel, on_unit
 from ..vehicle.interface import VehicleInterface
 from .channels import GIRDER_QUANTITIES, point_label
 from .timeline import Timeline
+from .window import GirderWindow
 
 __all__ = ["GirderOutputs"]
 
@@ -86,7 +87,9 @@ class GirderOutputs:
 
     def static(self, t: np.ndarray, timeline: Timeline, iface: VehicleInterface) -> dict[str, np.ndarray]:
         """Quasi-static deflection and moment histories at the recorded points at times t
-        (zero outside the coupled segments: no magnet is then on a span)."""
+        (zero outside the coupled segments: no magnet is then on a span).  Unit by unit: a
+        point's response reads only its unit's modes, and a load only while it is on that
+        unit (:class:`~.window.GirderWindow` of one unit)."""
         out: dict[str, np.ndarray] = {}
         if self.modes is None:
             return out
@@ -95,18 +98,24 @@ class GirderOutputs:
         # magnets at the same x (left and right, paired) load the girder alike
         offs, inv = np.unique(np.round(iface.magnet_x, 12), return_inverse=True)
         W = np.bincount(inv.ravel(), weights=iface.magnet_weight, minlength=len(offs))
-        qs = np.zeros((len(tt), self.modes.n_modes))
-        for x0 in timeline.X0:
-            for xo, w in zip(offs, W):
-                qs += self.modes.static_histories((x0 + xo + timeline.speed * tt)[:, None], [w])
         static_points = [(s, f"span{s + 1}.{point_label(f)}.", xi, True) for s, f, xi in self.points()]
         static_points += [(s, f"span{s + 1}.{label}.", xi, False) for s, label, xi, q in self.check_points()
                           if "deflection" in q]
-        for s, base, xi, moment in static_points:
-            for name, qn in (("static_deflection", "deflection"), ("static_bending_moment", "bending_moment"))[
-                    :2 if moment else 1]:
-                full = np.zeros(len(t))
-                # an explicit row sum: each sample independent of how many are computed
-                full[on] = (qs * self.modes.recovery_rows(s, [xi], qn)[1][0]).sum(axis=1)
-                out[base + name] = full
+        for s, base, xi, moment in static_points:  # the channel order
+            for name in ("static_deflection", "static_bending_moment")[:2 if moment else 1]:
+                out[base + name] = np.zeros(len(t))
+        for unit in range(self.modes.n_units):
+            win = GirderWindow(self.modes, unit, 1)
+            start, length = float(self.modes.starts[unit]), float(self.modes.lengths[unit])
+            qs = np.zeros((len(tt), win.sub.n_modes))
+            for x0 in timeline.X0:
+                for xo, w in zip(offs, W):
+                    x = x0 + xo + timeline.speed * tt
+                    load = on_unit(x, start, length).astype(bool)
+                    qs[load] += win.sub.static_histories(x[load][:, None], [w])
+            for s, base, xi, moment in (pt for pt in static_points if pt[0] == unit):
+                for name, qn in (("static_deflection", "deflection"), ("static_bending_moment", "bending_moment"))[
+                        :2 if moment else 1]:
+                    # an explicit row sum: each sample independent of how many are computed
+                    out[base + name][on] = (qs * self.modes.recovery_rows(s, [xi], qn)[1][0][win.index]).sum(axis=1)
         return out
