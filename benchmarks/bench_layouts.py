@@ -3,7 +3,9 @@ times, peak memory.
 
     python benchmarks/bench_layouts.py [--quick]
 
-Every case runs in a fresh Python process (its own compiled-code cache where the case says
+Under load the wall times say little: each case also prints the CPU time of its process
+(and of the compiler), which is what a quiet machine would take at most.  Every case
+runs in a fresh Python process (its own compiled-code cache where the case says
 "empty cache"), so that build times and peak memory are those a user sees:
 
 1. 10 spans of 25 m, 3D vehicle, 40 km/h (run-in 25 m, run-out 10 m), empty cache: the
@@ -40,12 +42,16 @@ t0 = time.perf_counter()
 from maglev_ctrl.config.scenario import load_scenario
 from maglev_ctrl.simulation.codegen import cache_dir
 from maglev_ctrl.simulation.simulate import Simulation
+def cpu():  # CPU seconds of this process and of the finished compiler processes
+    s, c = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
 out = []
 for ov in json.loads(sys.argv[1]):
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), cpu()
     sim = Simulation(load_scenario(overrides=ov))
     res = sim.run()
-    out.append({"wall_s": time.perf_counter() - t1, "build_s": res.timing["build_s"], "run_s": res.timing["run_s"],
+    out.append({"wall_s": time.perf_counter() - t1, "cpu_s": cpu() - c1, "build_s": res.timing["build_s"],
+                "run_s": res.timing["run_s"],
                 "simulated_s": res.summary["simulated_time_s"], "entries": len(list(cache_dir().glob("*.so"))),
                 "window_units": sim.plan.timeline.window_units, "slots": sim.plan.timeline.slots})
 print(json.dumps({"runs": out, "import_s": t1 - t0 if not out else None,
@@ -73,16 +79,22 @@ def main() -> int:
         first = run_case([LAYOUT], cache)["runs"][0]
         print(f"{'10 spans 3D, first run: build + compile (empty cache), s':<58} {first['build_s']:10.2f}  <= 10")
         print(f"{'10 spans 3D, first run: whole wall time, s':<58} {first['wall_s']:10.2f}")
+        print(f"{'10 spans 3D, first run: CPU time (with the compiler), s':<58} {first['cpu_s']:10.2f}")
         again = run_case([LAYOUT], cache)
         r = again["runs"][0]
         print(f"{'10 spans 3D, new process, cached build, s':<58} {r['build_s']:10.2f}  <= 1")
         print(f"{'10 spans 3D, 40 km/h: wall / simulated time':<58} {r['wall_s'] / r['simulated_s']:10.3f}  <= 0.25")
+        print(f"{'10 spans 3D, 40 km/h: CPU / simulated time':<58} {r['cpu_s'] / r['simulated_s']:10.3f}")
         print(f"{'  (wall s, simulated s, window units, vehicle slots)':<58} {r['wall_s']:10.2f}  "
               f"{r['simulated_s']:.2f} s, {r['window_units']}, {r['slots']}")
         if not a.quick:
             tr = run_case([{**LAYOUT, **TRAIN}], cache)
             t = tr["runs"][0]
             print(f"{'10 vehicles, 10 spans, 40 km/h: peak RSS, MB':<58} {tr['peak_rss_MB']:10.0f}  <= 1024")
+            print(f"{'10 vehicles, 10 spans, 40 km/h: CPU (with build) / simulated':<58} "
+                  f"{t['cpu_s'] / t['simulated_s']:10.3f}")
+            print(f"{'10 vehicles, 10 spans, 40 km/h: run (no build) / simulated':<58} "
+                  f"{t['run_s'] / t['simulated_s']:10.3f}")
             print(f"{'  (wall s incl. build, build s, simulated s, window, slots)':<58} {t['wall_s']:10.2f}  "
                   f"{t['build_s']:.2f} s, {t['simulated_s']:.2f} s, {t['window_units']}, {t['slots']}")
     seq = [("1 span", {"scenario.layout.n_spans": 1}), ("2 spans", {"scenario.layout.n_spans": 2}),

@@ -118,7 +118,10 @@ def test_windowed_run_equals_the_all_modes_run(short, model, n_vehicles, n_spans
     win, ref = Simulation(sc), _all_modes(Simulation(sc))
     assert win.plan.timeline.window_units == n_spans - 1
     assert len({s.first_unit for s in win.plan.timeline.segments}) == 2
-    assert ref.plan.timeline.window_units == n_spans
+    assert ref.plan.timeline.window_units == ref.plan.timeline.vehicle_units == n_spans
+    assert win.plan.timeline.vehicle_units == 2
+    # two vehicles in a 3-unit window: each slot evaluates its own 2 units only
+    assert {cm.vehicle_units for _, cm, _ in win.window_kernels().values()} == {None if n_vehicles == 1 else 2}
     a, b = win.run(), ref.run()
     assert a.names() == b.names()
     worst = 0.0

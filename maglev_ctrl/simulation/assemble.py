@@ -37,7 +37,7 @@ class Recorder:
         self.vehicle = np.zeros((plan.sc.n_vehicles, len(plan.record), n_keep))
         self.maps = girder_maps
         self.girder = {name: np.zeros(n_keep) for name in girder_maps}
-        self._nonzero: dict[str, np.ndarray] = {}
+        self._groups: list | None = None  # girder channels by source and units read (_girder_groups)
         self.stats: dict[str, list] = {}  # name -> [max, min, t_max, t_min]
         self.magnets = MagnetTracker(plan)  # validity figure, saturation, contact events
 
@@ -72,17 +72,30 @@ class Recorder:
         loc, idx = self._keep(n0, n0 + Y.shape[1])
         self.vehicle[i][:, idx] = Y[:, loc]
 
+    def _girder_groups(self) -> list[tuple[str, np.ndarray, list[str], np.ndarray]]:
+        """The girder channels grouped by source and by the units whose modes they read:
+        ``(source, mode indices, names, rows on those modes)``."""
+        if self._groups is None:
+            span = np.array([m.span for m in self.plan.modes.modes]) if self.plan.modes is not None else []
+            groups: dict[tuple, list[str]] = {}
+            for name, (src, row) in self.maps.items():
+                groups.setdefault((src, tuple(np.unique(span[np.flatnonzero(row)]))), []).append(name)
+            self._groups = []
+            for (src, units), names in groups.items():
+                idx = np.flatnonzero(np.isin(span, units))
+                self._groups.append((src, idx, names, np.array([self.maps[n][1][idx] for n in names])))
+        return self._groups
+
     def store_girder(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
         """Girder channels from the modal histories q, q'' (modes x steps) from step n0."""
-        for name, (src, row) in self.maps.items():
-            nz = self._nonzero.get(name)
-            if nz is None:  # a channel reads the modes of its own unit only
-                nz = self._nonzero[name] = np.flatnonzero(row)
-            # an explicit column sum: each sample independent of how many are computed at once
-            vals = (row[nz, None] * (Q if src == "q" else QDD)[nz]).sum(axis=0)
-            self.track(name, vals, n0)
-            loc, idx = self._keep(n0, n0 + len(vals))
-            self.girder[name][idx] = vals[loc]
+        loc, idx = self._keep(n0, n0 + Q.shape[1])
+        for src, modes, names, rows in self._girder_groups():
+            # an explicit sum over the modes in index order (the other modes' rows are zero):
+            # each sample independent of how many are computed at once
+            vals = (rows[:, :, None] * (Q if src == "q" else QDD)[modes][None, :, :]).sum(axis=1)
+            for name, v in zip(names, vals):
+                self.track(name, v, n0)
+                self.girder[name][idx] = v[loc]
 
 
 def _extreme_message(name: str, what: str, gap: float, t: float, plan: "RunPlan") -> str:

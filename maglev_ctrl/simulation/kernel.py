@@ -56,6 +56,7 @@ from ..guideway.modal import CASADI, ModalModel, rail_maps
 from ..vehicle.model import VehicleModel
 from . import codegen
 from .codegen import compiler_available
+from .window import SlotMaps
 
 __all__ = ["CoupledModel", "GroundSolver", "CompiledGround", "VehicleFunction", "DelayLine", "delay_capacity",
            "rail_terms", "coupled_model", "ground_solver", "TORSION_COUPLINGS", "INTERPOLATION_POINTS"]
@@ -225,12 +226,19 @@ class CoupledModel:
     """
 
     def __init__(self, model: VehicleModel, n_vehicles: int, modes: ModalModel, torsion_coupling: str,
-                 record_outputs: Sequence[str], delay_capacity: int = 0):
+                 record_outputs: Sequence[str], delay_capacity: int = 0, *, vehicle_units: int | None = None):
+        """``vehicle_units`` J: each vehicle slot sees only J consecutive units of ``modes``
+        (identical units), chosen at run time by the ``select`` parameters
+        (:class:`~.window.SlotMaps`); None: every slot sees every unit."""
         if torsion_coupling not in TORSION_COUPLINGS:
             raise ValueError(f"torsion_coupling {torsion_coupling!r}; expected one of {TORSION_COUPLINGS}")
         self.model = model
         self.n_vehicles = int(n_vehicles)
         self.modes = modes
+        self.vehicle_units = vehicle_units
+        # the modes one vehicle slot evaluates: all of them, or its own J units
+        self.vmodes = modes if vehicle_units is None else \
+            ModalModel(modes.units[:vehicle_units], modes.starts[:vehicle_units], modes.families)
         self.torsion_coupling = torsion_coupling
         self.record_outputs = tuple(record_outputs)
         self.rec_rows = np.array(model.index(list(record_outputs), "outputs"), dtype=int)
@@ -247,6 +255,8 @@ class CoupledModel:
         # the runtime parameter vector: name and length of each block
         self._p_blocks = [("V", 1), ("X0", self.n_vehicles), ("start", nS), ("length", nS), ("H_g", nS),
                           ("shape_data", sum(modes.data_sizes)), ("omega", self.nm), ("zeta", self.nm)]
+        if vehicle_units is not None:
+            self._p_blocks.append(("select", self.n_vehicles * vehicle_units * nS))
         self.n_p = sum(n for _, n in self._p_blocks)
         self._build()
         self._chunks: dict[int, ca.Function] = {}
@@ -257,9 +267,11 @@ class CoupledModel:
         return self.model.interface
 
     # ------------------------------------------------------------ parameters
-    def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict) -> np.ndarray:
-        """The runtime parameters: speed (m/s), vehicle start positions (m) and the modes'
-        :meth:`~maglev_ctrl.guideway.modal.ModalModel.runtime_parameters`."""
+    def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict, select=None) -> np.ndarray:
+        """The runtime parameters: speed (m/s), vehicle start positions (m), the modes'
+        :meth:`~maglev_ctrl.guideway.modal.ModalModel.runtime_parameters` and, with vehicle
+        windows, each slot's ``select`` (:meth:`~.window.GirderWindow.selection`)."""
+        modal = dict(modal, select=[] if select is None else select)
         vals = {"V": [speed], "X0": list(X0), **{k: list(np.reshape(modal[k], -1)) for k, _ in self._p_blocks[2:]}}
         out = []
         for name, n in self._p_blocks:
@@ -284,12 +296,12 @@ class CoupledModel:
     # ------------------------------------------------------------ symbolic build
     def _rail_terms(self, V, Xc, Xon, q, qd, qdd, prm):
         """Per vehicle: the rail motion at its points and the maps of its forces (SX)."""
-        return rail_terms(self.iface, self.modes, self.torsion_coupling, V, Xc, Xon, q, qd, qdd, prm)
+        return rail_terms(self.iface, self.vmodes, self.torsion_coupling, V, Xc, Xon, q, qd, qdd, prm)
 
     def _magnet_rate(self, V, Xc, Xon, q, qd, prm):
         """The girder's part of the rail velocity under each magnet (contact point), for
         kinds that read it (``iface.in_mag_zd``): d/dt w(Xc + x) = Z qd + V Z' q."""
-        iface, modes = self.iface, self.modes
+        iface, modes = self.iface, self.vmodes
         hg = ca.vertcat(*modes.mode_hg(prm)).T
         xm = Xc + ca.DM(iface.magnet_x)
         Sm = modes.shapes(CASADI, xm, (0, 1), x_on=Xon + ca.DM(iface.magnet_x), params=prm)
@@ -345,8 +357,8 @@ class CoupledModel:
         return uf + ca.mtimes(ca.DM(E), vd), vc
 
     def _build(self) -> None:
-        nx, nu, nm = self.nx, self.nu, self.nm
-        nS = self.modes.n_units
+        nx, nu, nm = self.nx, self.nu, self.vmodes.n_modes  # a vehicle sees the modes of vmodes
+        nS = self.vmodes.n_units
         vf = self.vehicle
 
         # symbols of one vehicle
@@ -357,7 +369,7 @@ class CoupledModel:
         ui = ca.SX.sym("u_irr", nu)
         V = ca.SX.sym("V")
         prm = {"start": ca.SX.sym("start", nS), "length": ca.SX.sym("length", nS), "H_g": ca.SX.sym("H_g", nS),
-               "shape_data": ca.SX.sym("shape_data", sum(self.modes.data_sizes))}
+               "shape_data": ca.SX.sym("shape_data", sum(self.vmodes.data_sizes))}
         gp = ca.vertcat(V, prm["start"], prm["length"], prm["H_g"], prm["shape_data"])
         rail = self._rail_terms(V, Xc, Xon, q, qd, qdd, prm) if nm > 0 else None
         Q, u = self._loads(xv, Xc, Xon, q, qd, ui, prm, V, rail)
@@ -400,9 +412,16 @@ class CoupledModel:
         Xcs = (pp["X0"] + pp["V"] * t).T  # 1 x Nv
         Xons = (pp["X0"] + pp["V"] * t_on).T
         Um = ca.reshape(U, nu, Nv)
-        Qall, Upart = self.vehicle_loads.map(Nv, "serial")(Xv, Xcs, Xons, qm, qdm, Um, gpm)
+        if self.vehicle_units is None:  # every slot sees every mode
+            gather, scatter, gpv = (lambda v: v), ca.sum2, gpm
+        else:  # each slot sees its own units (runtime selection)
+            maps = SlotMaps(self.modes, self.vehicle_units, Nv, pp["select"])
+            gather, scatter = maps.gather, maps.scatter
+            gpv = maps.unit_data(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
+        qv, qdv = gather(qm), gather(qdm)
+        Qall, Upart = self.vehicle_loads.map(Nv, "serial")(Xv, Xcs, Xons, qv, qdv, Um, gpv)
         if nm > 0:
-            qddm = ca.sum2(Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
+            qddm = scatter(Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
         else:
             qddm = ca.MX(0, 1)
         extra = []
@@ -411,7 +430,7 @@ class CoupledModel:
             v0 = ca.MX.zeros(nl, Nv) if v0 is None else v0
             w = ca.DM(np.eye(self.n_delay + 2)[:, 0]) if w is None else w  # the undelayed loop
             extra = [Bv, v0, w]
-        args = [Xv, Xcs, Xons, qm, qdm, qddm, Upart, gpm] + extra
+        args = [Xv, Xcs, Xons, qv, qdv, gather(qddm), Upart, gpv] + extra
         rates = self.vehicle_rates.map(Nv, "serial")(*args)
         Xdot, vc = (rates[0], rates[1]) if self.n_delay else (rates, None)
         Y = self.vehicle_outputs.map(Nv, "serial")(*args)
@@ -668,15 +687,18 @@ _COUPLED: dict = {}
 
 
 def coupled_model(model: VehicleModel, slots: int, modes: ModalModel, torsion_coupling: str,
-                  record: tuple, delay_capacity: int = 0) -> CoupledModel:
+                  record: tuple, delay_capacity: int = 0, *, vehicle_units: int | None = None) -> CoupledModel:
     """The coupled model of a vehicle model with ``slots`` vehicle slots on ``modes``, built
     once per process for each (vehicle, slots, modal structure, torsion coupling, recorded
-    outputs, delay-line capacity); everything else (speed, positions, spans, omega, zeta,
-    shape data, the delay itself) is runtime data.  The vehicle's hash names its magnet
+    outputs, delay-line capacity, units a slot sees); everything else (speed, positions,
+    spans, omega, zeta, shape data, the delay itself, which units a slot sees) is runtime
+    data.  The vehicle's hash names its magnet
     model."""
-    key = (model.model_hash, slots, modes.structure_key(), torsion_coupling, record, int(delay_capacity))
+    key = (model.model_hash, slots, modes.structure_key(), torsion_coupling, record, int(delay_capacity),
+           vehicle_units)
     if key not in _COUPLED:
-        _COUPLED[key] = CoupledModel(model, slots, modes, torsion_coupling, record, delay_capacity)
+        _COUPLED[key] = CoupledModel(model, slots, modes, torsion_coupling, record, delay_capacity,
+                                     vehicle_units=vehicle_units)
     return _COUPLED[key]
 
 

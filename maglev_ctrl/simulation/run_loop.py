@@ -174,11 +174,14 @@ class FixedStepLoop:
 
     def _parameters(self, cm, win, seg, speed: float) -> np.ndarray:
         """The runtime parameters of a segment: its vehicles in the first slots (the others
-        far away) and the data of its window's units."""
+        far away), the data of its window's units and, with vehicle windows, which units
+        each slot sees."""
         K = self.plan.timeline.slots
         X0pos = np.full(K, FAR)
         X0pos[:len(seg.active)] = self.plan.X0[list(seg.active)]
-        return cm.parameter_vector(speed, X0pos, win.sub.runtime_parameters())
+        J = cm.vehicle_units
+        select = None if J is None else win.selection(seg.vehicle_first, K, J)
+        return cm.parameter_vector(speed, X0pos, win.sub.runtime_parameters(), select)
 
     def coupled_segment(self, seg) -> None:
         """Vehicles ``seg.active`` and the modes of the segment's girder window together over

@@ -48,7 +48,7 @@ from .kernel import CoupledModel, coupled_model, ground_solver
 from .plan import RunPlan, SimulationError, build_layout, check_run, initial_mode_index, rk4_step_limit
 from .results import SimulationResult
 from .run_loop import CHUNK, FixedStepLoop, sigint_deferred
-from .window import GirderWindow
+from .window import GirderWindow, uniform_units
 
 __all__ = ["run", "Simulation", "rk4_step_limit", "SimulationError", "build_layout", "check_run"]
 
@@ -109,12 +109,15 @@ class Simulation:
         """For the first unit of every coupled segment's girder window: the
         :class:`~.window.GirderWindow`, the coupled model of its units and its compiled
         chunk of :data:`~.run_loop.CHUNK` steps (one model and one compiled code for all
-        windows of one structure)."""
+        windows of one structure).  In a window of identical units wider than one
+        vehicle's window, each vehicle slot evaluates its own units only."""
         tl, out = self.plan.timeline, {}
         for first in sorted({seg.first_unit for seg in tl.segments}):
             win = GirderWindow(self.modes, first, tl.window_units)
+            own = tl.vehicle_units if tl.vehicle_units < tl.window_units and uniform_units(win.sub) else None
             cm = coupled_model(self.model, tl.slots, win.sub, self.p["guideway.torsion_coupling"],
-                               self.plan.kernel_outputs, self.plan.delay.capacity if self.plan.delay else 0)
+                               self.plan.kernel_outputs, self.plan.delay.capacity if self.plan.delay else 0,
+                               vehicle_units=own)
             out[first] = (win, cm, cm.chunk(CHUNK, self.compiled))
         return out
 

@@ -8,7 +8,9 @@ during the segment; the compiled step is built for the window's units only (the 
 for every window of one span type, whatever the layout's length), and the other units
 vibrate freely.  ``window_units`` is the largest number of consecutive units any vehicle
 group touches at once; a segment is cut wherever the units touched since its start no
-longer fit in one window.
+longer fit in one window.  Each vehicle of a segment also has its own smaller window of
+``vehicle_units`` consecutive units inside the segment's (the most one vehicle touches at
+once), so that a vehicle of a long train evaluates the shapes of the units under it only.
 
 A magnet or sensor crossing a span end sees the deflected girder's slope jump from
 ``phi'(0) q`` to 0: the right-hand side is not smooth there.  A fixed step that straddles
@@ -40,6 +42,7 @@ class Segment:
     n1: int
     active: tuple[int, ...]
     first_unit: int = 0
+    vehicle_first: tuple[int, ...] = ()  # per active vehicle: first unit of its own window
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,7 @@ class Timeline:
     point_offsets: np.ndarray  # distinct magnet/sensor offsets from the vehicle centre, m
     X0: np.ndarray
     window_units: int = 0  # units in every girder window (0: no coupled segment)
+    vehicle_units: int = 0  # units in every vehicle's own window (at most window_units)
 
     @classmethod
     def empty(cls, n_steps: int, n_vehicles: int) -> "Timeline":
@@ -65,7 +69,8 @@ class Timeline:
     def of(cls, layout: Layout | None, iface: VehicleInterface, X0: np.ndarray, speed: float, h: float,
            n_steps: int, min_window: int = 1) -> "Timeline":
         """The time line of vehicles starting at ``X0`` over ``layout``; the girder windows
-        hold at least ``min_window`` units (``layout.n_spans``: every mode in the kernel)."""
+        and the vehicles' own windows hold at least ``min_window`` units
+        (``layout.n_spans``: every vehicle sees every mode in the kernel)."""
         if layout is None or layout.n_spans == 0:
             return cls(n_steps, h, speed, ((n_steps, n_steps),) * len(X0), (), np.zeros(0), np.zeros(0), X0)
         rear, front = iface.extent
@@ -74,10 +79,11 @@ class Timeline:
         windows = [_window(n_steps, h, speed, x0 + rear, x0 + front, starts[0], ends[-1]) for x0 in X0]
         touch = [[_window(n_steps, h, speed, x0 + rear, x0 + front, a, b) for a, b in zip(starts, ends)]
                  for x0 in X0]
-        segments, k_units = _windowed(_segments(windows), touch, layout.n_spans, min_window)
+        segments, k_units, k_vehicle = _windowed(_segments(windows), touch, layout.n_spans, min_window)
         span_ends = np.unique(np.concatenate([starts, ends]))
         offs = np.unique(np.round(np.concatenate([iface.magnet_x, iface.sensor_x]), 12))
-        return cls(n_steps, h, speed, tuple(windows), segments, span_ends, offs, np.asarray(X0, float), k_units)
+        return cls(n_steps, h, speed, tuple(windows), segments, span_ends, offs, np.asarray(X0, float), k_units,
+                   k_vehicle)
 
     @property
     def slots(self) -> int:
@@ -138,39 +144,49 @@ def _window(n_steps: int, h: float, speed: float, rear: float, front: float, a: 
     return n_in, n_out
 
 
-def _touched(segment: Segment, touch: Sequence[Sequence[tuple[int, int]]]) -> list[tuple[int, int, set]]:
-    """The segment cut at every edge of a unit window of its vehicles: ``(n0, n1, units
-    touched)`` for each piece."""
+def _touched(segment: Segment, touch: Sequence[Sequence[tuple[int, int]]]) -> list[tuple[int, int, dict]]:
+    """The segment cut at every edge of a unit window of its vehicles: ``(n0, n1, {vehicle:
+    units touched})`` for each piece."""
     cuts = {segment.n0, segment.n1}
     for i in segment.active:
         for a, b in touch[i]:
             cuts.update(n for n in (a, b) if segment.n0 < n < segment.n1 and a < b)
     ev = sorted(cuts)
-    return [(a, b, {u for i in segment.active for u, (ni, no) in enumerate(touch[i]) if ni <= a < no})
+    return [(a, b, {i: {u for u, (ni, no) in enumerate(touch[i]) if ni <= a < no} for i in segment.active})
             for a, b in zip(ev[:-1], ev[1:])]
 
 
+def _span(units: set) -> int:
+    """How many consecutive units hold ``units`` (0 for none)."""
+    return max(units) - min(units) + 1 if units else 0
+
+
 def _windowed(segments: Sequence[Segment], touch: Sequence[Sequence[tuple[int, int]]], n_units: int,
-              min_window: int = 1) -> tuple[tuple[Segment, ...], int]:
+              min_window: int = 1) -> tuple[tuple[Segment, ...], int, int]:
     """The segments cut so that the units touched in each fit one window of consecutive
-    units, each with its window's first unit; and the window size (the widest range of
-    units touched at once, at least ``min_window``, at most ``n_units``)."""
+    units and those each vehicle touches fit its own window; each segment with its
+    window's first unit and each vehicle's.  Also the two window sizes: the widest range
+    of units touched at once by all vehicles and by one vehicle (each at least
+    ``min_window`` and at most ``n_units``, the second at most the first)."""
     pieces = [_touched(seg, touch) for seg in segments]
-    k = max([max(u) - min(u) + 1 for p in pieces for _, _, u in p if u] + [min_window], default=1)
+    k = max([_span(set().union(*u.values())) for p in pieces for _, _, u in p] + [min_window])
     k = min(k, n_units)
+    kv = min(max([_span(v) for p in pieces for _, _, u in p for v in u.values()] + [min_window]), k)
     out: list[Segment] = []
     for seg, parts in zip(segments, pieces):
-        n0, units = seg.n0, set()
+        n0, units = seg.n0, {i: set() for i in seg.active}
         for a, b, u in parts:
-            merged = units | u
-            if merged and max(merged) - min(merged) + 1 > k:
-                out.append(Segment(n0, a, seg.active, _first_unit(units, k, n_units)))
-                n0, merged = a, set(u)
+            merged = {i: units[i] | u[i] for i in seg.active}
+            if _span(set().union(*merged.values())) > k or max(map(_span, merged.values()), default=0) > kv:
+                out.append(_segment(seg, n0, a, units, k, kv, n_units))
+                n0, merged = a, u
             units = merged
-        out.append(Segment(n0, seg.n1, seg.active, _first_unit(units, k, n_units)))
-    return tuple(out), k
+        out.append(_segment(seg, n0, seg.n1, units, k, kv, n_units))
+    return tuple(out), k, kv
 
 
-def _first_unit(units: set, k: int, n_units: int) -> int:
-    """First unit of the k-unit window that holds ``units`` (inside the layout)."""
-    return min(min(units, default=0), n_units - k)
+def _segment(seg: Segment, n0: int, n1: int, units: dict, k: int, kv: int, n_units: int) -> Segment:
+    """The piece [n0, n1) of ``seg`` whose vehicles touch ``units``, with its windows."""
+    first = min(min(set().union(*units.values()), default=0), n_units - k)
+    own = tuple(min(min(units[i], default=first), first + k - kv) for i in seg.active)
+    return Segment(n0, n1, seg.active, first, own)

@@ -14,6 +14,13 @@ classical RK4 steps as the compiled kernel would give them (:class:`FreeRK4`): f
 eigen-coordinate by ``R(h lambda)``, ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``, with
 ``lambda = -zeta omega + i omega sqrt(1 - zeta^2)``; so a windowed run equals the run of
 every mode in the kernel to rounding, step splits at support crossings included.
+
+Vehicle windows: in a window of identical units, each vehicle slot of the compiled step
+evaluates the shapes of only ``J`` consecutive units of the window (its own window, chosen
+at run time): :class:`SlotMaps` gathers those units' modal coordinates and data for every
+slot with 0/1 selection matrices held in the runtime parameters, and scatters the slots'
+modal loads back.  A train over many spans then compiles the code of one vehicle over
+``J`` units, mapped over the slots, whatever the window's length.
 """
 
 from __future__ import annotations
@@ -22,7 +29,7 @@ import numpy as np
 
 from ..guideway.modal import ModalModel
 
-__all__ = ["GirderWindow", "FreeRK4", "rk4_factor"]
+__all__ = ["GirderWindow", "FreeRK4", "SlotMaps", "rk4_factor", "uniform_units"]
 
 
 def rk4_factor(z: np.ndarray) -> np.ndarray:
@@ -55,6 +62,73 @@ class GirderWindow:
     def structure_key(self) -> tuple:
         """What a compiled kernel of this window bakes in (the sub-model's structure)."""
         return self.sub.structure_key()
+
+    def selection(self, vehicle_first: tuple[int, ...], slots: int, J: int) -> np.ndarray:
+        """The 0/1 selection ``(slots, J, count)`` of :class:`SlotMaps`: slot s (the s-th
+        vehicle of the segment) sees the units ``vehicle_first[s] ..`` (global numbers) of
+        the window; empty slots see its first J units."""
+        sel = np.zeros((slots, J, self.count))
+        for s in range(slots):
+            first = vehicle_first[s] - self.first if s < len(vehicle_first) else 0
+            sel[s, np.arange(J), first + np.arange(J)] = 1.0
+        return sel
+
+
+def uniform_units(modes: ModalModel) -> bool:
+    """True when every unit of ``modes`` has the same provider type, structure and data
+    size (a vehicle slot may then read any of them through :class:`SlotMaps`)."""
+    keys = {(type(u).__name__, u.structure_key(), n) for u, n in zip(modes.units, modes.data_sizes)}
+    return len(keys) == 1
+
+
+class SlotMaps:
+    """Gather and scatter between the modes of a window of ``K`` identical units and the
+    ``J``-unit windows of ``Nv`` vehicle slots (CasADi MX), selected by ``select``, the
+    runtime 0/1 matrix ``(Nv, J, K)`` flattened row-major (:meth:`GirderWindow.selection`).
+
+    Both flat modal vectors are ordered by family, then unit, then the provider's order, so
+    each family's block is an (n_f x units) matrix and selecting units is a product with
+    the selection matrix."""
+
+    def __init__(self, modes: ModalModel, J: int, n_slots: int, select):
+        import casadi as ca
+
+        self.K, self.J, self.Nv = modes.n_units, int(J), int(n_slots)
+        self.blocks = []  # per family present: (slice in the window's vector, modes per unit)
+        for fam in modes.families:
+            sl = modes.family_slice(fam)
+            if sl.stop > sl.start:
+                self.blocks.append((sl, (sl.stop - sl.start) // self.K))
+        self.data_size = modes.data_sizes[0] if modes.data_sizes else 0
+        self.SEL = ca.reshape(select, self.K, self.Nv * self.J).T  # row s J + j: slot s, its unit j
+
+    def gather(self, v):
+        """Window vector (n_modes x 1) -> the slots' local vectors (n_local x Nv)."""
+        import casadi as ca
+
+        out = [ca.reshape(ca.mtimes(ca.reshape(v[sl], nf, self.K), self.SEL.T), nf * self.J, self.Nv)
+               for sl, nf in self.blocks]
+        return ca.vertcat(*out)
+
+    def scatter(self, Q):
+        """The slots' local loads (n_local x Nv) -> their sum on the window's modes."""
+        import casadi as ca
+
+        out, row = [], 0
+        for _, nf in self.blocks:
+            R = ca.reshape(Q[row:row + nf * self.J, :], nf, self.J * self.Nv)
+            out.append(ca.vec(ca.mtimes(R, self.SEL)))
+            row += nf * self.J
+        return ca.vertcat(*out)
+
+    def unit_data(self, V, start, length, H_g, shape_data):
+        """Per slot (columns) ``[V, start, length, H_g, shape_data]`` of its own units."""
+        import casadi as ca
+
+        cols = [ca.reshape(ca.mtimes(self.SEL, x), self.J, self.Nv) for x in (start, length, H_g)]
+        D = ca.reshape(shape_data, self.data_size, self.K)
+        sd = ca.reshape(ca.mtimes(D, self.SEL.T), self.data_size * self.J, self.Nv)
+        return ca.vertcat(ca.repmat(V, 1, self.Nv), *cols, sd)
 
 
 class FreeRK4:
