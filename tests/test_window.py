@@ -19,7 +19,7 @@ from maglev_ctrl.simulation.codegen import compiler_available
 from maglev_ctrl.simulation.plan import check_run
 from maglev_ctrl.simulation.simulate import Simulation
 from maglev_ctrl.simulation.timeline import Timeline
-from maglev_ctrl.simulation.window import FreeRK4, GirderWindow
+from maglev_ctrl.simulation.window import FreeRK4, GirderWindow, uniform_units
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -171,3 +171,21 @@ def test_compiles_once_per_window_structure(tmp_path):
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 2, 2, 2, 3, 3]
+
+
+def test_mixed_layout_windows_of_two_structures(short):
+    """Three spans, the middle one with 5 vertical modes and 30 m long (2D vehicle, VM):
+    the two 2-unit windows have different structures (two kernels), the slots see every
+    unit of their window (units not identical), and the run equals the all-modes run to
+    1e-10 of every channel's largest value."""
+    sc = short.scenario(model="2d", **{"layout.n_spans": 3, "output.vehicle_channels": ["gaps", "cabin"],
+                                       "layout.span_overrides": [{}, {"n_modes_vertical": 5, "span_length": 30.0}, {}]})
+    win, ref = Simulation(sc, compiled=False), _all_modes(Simulation(sc, compiled=False))
+    kernels = win.window_kernels()
+    assert len(kernels) == 2 and len({id(cm) for _, cm, _ in kernels.values()}) == 2
+    assert {cm.vehicle_units for _, cm, _ in kernels.values()} == {None}
+    assert not uniform_units(ref.plan.modes)
+    a, b = win.run(), ref.run()
+    for name in b.names():
+        scale = np.abs(b[name]).max()
+        assert np.abs(a[name] - b[name]).max() <= 1e-10 * scale, name
