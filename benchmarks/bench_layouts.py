@@ -49,8 +49,11 @@ out = []
 for ov in json.loads(sys.argv[1]):
     t1, c1 = time.perf_counter(), cpu()
     sim = Simulation(load_scenario(overrides=ov))
+    t2, c2 = time.perf_counter(), cpu()
+    sim.window_kernels()  # the build (and compile): run() below finds the kernels made
+    t3, c3 = time.perf_counter(), cpu()
     res = sim.run()
-    out.append({"wall_s": time.perf_counter() - t1, "cpu_s": cpu() - c1, "build_s": res.timing["build_s"],
+    out.append({"wall_s": time.perf_counter() - t1, "cpu_s": cpu() - c1, "build_s": t3 - t2, "build_cpu_s": c3 - c2,
                 "run_s": res.timing["run_s"],
                 "simulated_s": res.summary["simulated_time_s"], "entries": len(list(cache_dir().glob("*.so"))),
                 "window_units": sim.plan.timeline.window_units, "slots": sim.plan.timeline.slots})
@@ -78,11 +81,13 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as cache:
         first = run_case([LAYOUT], cache)["runs"][0]
         print(f"{'10 spans 3D, first run: build + compile (empty cache), s':<58} {first['build_s']:10.2f}  <= 10")
+        print(f"{'  the same, CPU time (with the compiler), s':<58} {first['build_cpu_s']:10.2f}")
         print(f"{'10 spans 3D, first run: whole wall time, s':<58} {first['wall_s']:10.2f}")
-        print(f"{'10 spans 3D, first run: CPU time (with the compiler), s':<58} {first['cpu_s']:10.2f}")
+        print(f"{'10 spans 3D, first run: whole CPU time (with the compiler), s':<58} {first['cpu_s']:10.2f}")
         again = run_case([LAYOUT], cache)
         r = again["runs"][0]
         print(f"{'10 spans 3D, new process, cached build, s':<58} {r['build_s']:10.2f}  <= 1")
+        print(f"{'  the same, CPU time, s':<58} {r['build_cpu_s']:10.2f}")
         print(f"{'10 spans 3D, 40 km/h: wall / simulated time':<58} {r['wall_s'] / r['simulated_s']:10.3f}  <= 0.25")
         print(f"{'10 spans 3D, 40 km/h: CPU / simulated time':<58} {r['cpu_s'] / r['simulated_s']:10.3f}")
         print(f"{'  (wall s, simulated s, window units, vehicle slots)':<58} {r['wall_s']:10.2f}  "
@@ -100,8 +105,8 @@ def main() -> int:
     seq = [("1 span", {"scenario.layout.n_spans": 1}), ("2 spans", {"scenario.layout.n_spans": 2}),
            ("10 spans", {"scenario.layout.n_spans": 10}),
            ("10 spans, 10 vehicles", {"scenario.layout.n_spans": 10, **TRAIN})]
-    seq += [(f"10 spans, 10 vehicles, {v:g} km/h", {"scenario.layout.n_spans": 10, **TRAIN, "scenario.speed_kmh": v})
-            for v in (150.0, 250.0)]
+    seq += [("10 spans, 150 km/h", {"scenario.layout.n_spans": 10, "scenario.speed_kmh": 150.0}),
+            ("10 spans, 10 vehicles, 250 km/h", {"scenario.layout.n_spans": 10, **TRAIN, "scenario.speed_kmh": 250.0})]
     seq += [("1 span, 10 vehicles", {"scenario.layout.n_spans": 1, **TRAIN})]
     if a.quick:
         seq = [s for s in seq if "10 vehicles" not in s[0]]
