@@ -36,8 +36,11 @@ class Recorder:
         n_keep = (plan.n_steps + self.every - 1) // self.every
         self.vehicle = np.zeros((plan.sc.n_vehicles, len(plan.record), n_keep))
         self.maps = girder_maps
-        self.girder = {name: np.zeros(n_keep) for name in girder_maps}
-        self._groups: list | None = None  # girder channels by source and units read (_girder_groups)
+        self._groups = self._girder_groups(n_keep)
+        # each girder channel's history is a row of its group's block (channel order kept)
+        rows = {name: block[r] for *_, names, block in self._groups for r, name in enumerate(names)}
+        self.girder = {name: rows[name] for name in girder_maps}
+        self._girder_tracked = False
         self.stats: dict[str, list] = {}  # name -> [max, min, t_max, t_min]
         self.magnets = MagnetTracker(plan)  # validity figure, saturation, contact events
 
@@ -72,30 +75,49 @@ class Recorder:
         loc, idx = self._keep(n0, n0 + Y.shape[1])
         self.vehicle[i][:, idx] = Y[:, loc]
 
-    def _girder_groups(self) -> list[tuple[str, np.ndarray, list[str], np.ndarray]]:
+    def track_rows(self, names: list[str], values: np.ndarray, n0: int) -> None:
+        """:meth:`track` for several channels at once (one row of ``values`` each)."""
+        if values.shape[1] == 0:
+            return
+        i_max, i_min = values.argmax(axis=1), values.argmin(axis=1)
+        rows = np.arange(len(names))
+        v_max, v_min = values[rows, i_max], values[rows, i_min]
+        for r, name in enumerate(names):
+            cur = self.stats[name]
+            if v_max[r] > cur[0]:
+                cur[0], cur[2] = v_max[r], (n0 + int(i_max[r])) * self.h
+            if v_min[r] < cur[1]:
+                cur[1], cur[3] = v_min[r], (n0 + int(i_min[r])) * self.h
+
+    def _girder_groups(self, n_keep: int) -> list[tuple[str, np.ndarray, np.ndarray, list[str], np.ndarray]]:
         """The girder channels grouped by source and by the units whose modes they read:
-        ``(source, mode indices, names, rows on those modes)``."""
-        if self._groups is None:
-            span = np.array([m.span for m in self.plan.modes.modes]) if self.plan.modes is not None else []
-            groups: dict[tuple, list[str]] = {}
-            for name, (src, row) in self.maps.items():
-                groups.setdefault((src, tuple(np.unique(span[np.flatnonzero(row)]))), []).append(name)
-            self._groups = []
-            for (src, units), names in groups.items():
-                idx = np.flatnonzero(np.isin(span, units))
-                self._groups.append((src, idx, names, np.array([self.maps[n][1][idx] for n in names])))
-        return self._groups
+        ``(source, mode indices, rows on those modes, names, stored histories)``."""
+        span = np.array([m.span for m in self.plan.modes.modes]) if self.plan.modes is not None else np.zeros(0)
+        groups: dict[tuple, list[str]] = {}
+        for name, (src, row) in self.maps.items():
+            groups.setdefault((src, tuple(np.unique(span[np.flatnonzero(row)]))), []).append(name)
+        out = []
+        for (src, units), names in groups.items():
+            idx = np.flatnonzero(np.isin(span, units))
+            out.append((src, idx, np.array([self.maps[n][1][idx] for n in names]), names,
+                        np.zeros((len(names), n_keep))))
+        return out
 
     def store_girder(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
         """Girder channels from the modal histories q, q'' (modes x steps) from step n0."""
+        if Q.shape[1] == 0:
+            return
+        if not self._girder_tracked:  # the channels' extremes, in the channel order
+            for name in self.maps:
+                self.stats.setdefault(name, [-np.inf, np.inf, 0.0, 0.0])
+            self._girder_tracked = True
         loc, idx = self._keep(n0, n0 + Q.shape[1])
-        for src, modes, names, rows in self._girder_groups():
+        for src, modes, rows, names, block in self._groups:
             # an explicit sum over the modes in index order (the other modes' rows are zero):
             # each sample independent of how many are computed at once
             vals = (rows[:, :, None] * (Q if src == "q" else QDD)[modes][None, :, :]).sum(axis=1)
-            for name, v in zip(names, vals):
-                self.track(name, v, n0)
-                self.girder[name][idx] = v[loc]
+            self.track_rows(names, vals, n0)
+            block[:, idx] = vals[:, loc]
 
 
 def _extreme_message(name: str, what: str, gap: float, t: float, plan: "RunPlan") -> str:
