@@ -40,8 +40,10 @@ above.  Grades: ``good``/``normal``/``poor`` apply ``grade_factor.<grade>`` to t
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
+from collections import OrderedDict
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -88,6 +90,57 @@ MIXING = np.array([[1.0, -0.5, 0.0, 0.0],
                    [0.0, 0.0, 1.0, 0.5]])
 MIXING.setflags(write=False)
 _CSV_MAGIC = "maglev_ctrl irregularity profile"
+
+# The fast evaluator's FFT grids, shared by every profile of the same content in this
+# process (a speed sweep, the runs of a benchmark, a notebook re-running a scenario all
+# synthesise the same realisation again): key = SHA-256 of the harmonics' multipliers,
+# amplitudes and phases and the grid size, so a changed profile can never meet a stale
+# grid.  Each grid is (5, M) float64 (5.2 MB for the default band); least recently used
+# grids are dropped beyond GRID_CACHE_SIZE.
+GRID_CACHE_SIZE = 16
+_GRID_CACHE: "OrderedDict[str, np.ndarray]" = OrderedDict()
+
+
+def _grid_key(multipliers: np.ndarray, delta_Omega: float, amplitudes: np.ndarray, phases: np.ndarray,
+              M: int) -> str:
+    h = hashlib.sha256()
+    for a in (np.ascontiguousarray(multipliers, np.int64), np.ascontiguousarray(amplitudes, float),
+              np.ascontiguousarray(phases, float), np.array([delta_Omega, M], float)):
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _synthesize_grid(multipliers: np.ndarray, wavenumbers: np.ndarray, amplitudes: np.ndarray,
+                     phases: np.ndarray, M: int) -> np.ndarray:
+    """(5, M) values of d^r w/dx^r, r = 0..4, at x_j = j h: the real inverse FFT of the
+    half spectrum (every m_i is below M/2, so Re sum_i C_i e^(2 pi i m_i j / M) is the
+    real transform of C/2)."""
+    g = np.zeros((5, M))
+    if multipliers.size:
+        base = 0.5 * amplitudes * np.exp(-1j * phases)
+        iW = 1j * wavenumbers
+        C = np.zeros(M // 2 + 1, dtype=complex)
+        for r in range(5):
+            C[multipliers] = base * iW ** r
+            g[r] = np.fft.irfft(C, M) * M
+    g.setflags(write=False)
+    return g
+
+
+def cached_grid(multipliers: np.ndarray, delta_Omega: float, wavenumbers: np.ndarray, amplitudes: np.ndarray,
+                phases: np.ndarray, M: int) -> np.ndarray:
+    """The fast evaluator's grid of one channel, from the process-wide content-keyed cache
+    (built on a miss)."""
+    key = _grid_key(multipliers, delta_Omega, amplitudes, phases, M)
+    g = _GRID_CACHE.get(key)
+    if g is None:
+        g = _synthesize_grid(multipliers, wavenumbers, amplitudes, phases, M)
+        _GRID_CACHE[key] = g
+        while len(_GRID_CACHE) > GRID_CACHE_SIZE:
+            _GRID_CACHE.popitem(last=False)
+    else:
+        _GRID_CACHE.move_to_end(key)
+    return g
 
 
 def psd_eq34a(Omega: Any, A: float, Omega1: float, Omega2: float) -> np.ndarray:
@@ -521,19 +574,13 @@ class IrregularityProfile(_ProfileBase):
         return M, self.period / M
 
     def _grid(self, channel: str) -> np.ndarray:
-        """(5, M) values of d^r w/dx^r, r = 0..4, at x_j = j h by inverse FFT."""
+        """(5, M) values of d^r w/dx^r, r = 0..4, at x_j = j h by inverse FFT (shared by
+        profiles of the same content: :func:`cached_grid`)."""
         g = self._grids.get(channel)
         if g is None:
             M, _ = self.fast_grid()
-            g = np.zeros((5, M))
-            if self.n_harmonics:
-                base = self.amplitudes[channel] * np.exp(-1j * self.phases[channel])
-                iW = 1j * self.wavenumbers
-                for r in range(5):
-                    C = np.zeros(M, dtype=complex)
-                    C[self.multipliers] = base * iW ** r
-                    g[r] = (np.fft.ifft(C) * M).real
-            g.setflags(write=False)
+            g = cached_grid(self.multipliers, self.delta_Omega, self.wavenumbers, self.amplitudes[channel],
+                            self.phases[channel], M)
             self._grids[channel] = g
         return g
 
@@ -568,12 +615,20 @@ class IrregularityProfile(_ProfileBase):
         H4 = h * (-4 * t3 + 7 * t4 - 3 * t5)
         H5 = h * h * (0.5 * t3 - t4 + 0.5 * t5)
         out = {}
-        for channel, order in requests:
-            g = self._grid(_check_channel(channel))
-            order = _check_order(order)
-            r0, r1, r2 = g[order], g[order + 1], g[order + 2]
-            val = H0 * r0[j] + H3 * r0[j1] + H1 * r1[j] + H4 * r1[j1] + H2 * r2[j] + H5 * r2[j1]
-            out[(channel, order)] = val.reshape(xa.shape)
+        want = {(_check_channel(ch), _check_order(o)) for ch, o in requests}
+        top: dict[str, int] = {}
+        for channel, order in want:
+            top[channel] = max(top.get(channel, 0), order)
+        for channel, n in top.items():
+            # one gather of the rows every asked order needs (order o reads rows o..o+2)
+            g = self._grid(channel)[:n + 3]
+            a, b = np.take(g, j, axis=1), np.take(g, j1, axis=1)
+            for order in range(n + 1):
+                if (channel, order) not in want:
+                    continue
+                val = H0 * a[order] + H3 * b[order] + H1 * a[order + 1] + H4 * b[order + 1] + \
+                    H2 * a[order + 2] + H5 * b[order + 2]
+                out[(channel, order)] = val.reshape(xa.shape)
         return out
 
     def _evaluate_fast(self, channel: str, x: Any, order: int) -> np.ndarray:

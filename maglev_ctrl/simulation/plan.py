@@ -185,7 +185,7 @@ def _unstable_message(p: Params, model: VehicleModel, sa: float) -> str:
 def _check_vehicle(sc: Scenario, p: Params, model: VehicleModel) -> np.ndarray:
     """The vehicle's eigenvalues (none for a vehicle without states), checked: a controlled
     vehicle must be asymptotically stable, a passive one (no loops) may be undamped."""
-    ev = np.linalg.eigvals(model.A) if model.n_states else np.zeros(0, complex)
+    ev = model.eigenvalues  # computed once per vehicle model
     sa = float(ev.real.max()) if ev.size else -math.inf
     marginal = 1e-9 * float(np.abs(ev).max()) if ev.size and not model.loop_names() else 0.0
     if sa >= 0 and (model.loop_names() or sa > marginal):

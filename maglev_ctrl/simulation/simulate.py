@@ -39,7 +39,9 @@ from ..guideway.layout import Layout
 from ..guideway.rail_step import scenario_rail_step, with_rail_step
 from ..guideway.taper import TaperedProfile
 from .assemble import Recorder, assemble_result
+from .blas import single_blas_thread
 from .girder_output import GirderOutputs
+from .ground_map import half_modal_map
 from .inputs import RailInputs
 from .cvodes import run_cvodes
 from .kernel import CoupledModel, coupled_model, ground_solver
@@ -66,6 +68,10 @@ class Simulation:
     def __init__(self, scenario: Scenario | None = None, params: Params | None = None,
                  profile=None, compiled: bool | None = None,
                  layout: Layout | None = None):
+        with single_blas_thread():
+            self._prepare(scenario, params, profile, compiled, layout)
+
+    def _prepare(self, scenario, params, profile, compiled, layout) -> None:
         self.plan: RunPlan = check_run(scenario, params, layout)
         self.sc, self.p, self.model = self.plan.sc, self.plan.p, self.plan.model
         self.compiled = compiled
@@ -106,12 +112,17 @@ class Simulation:
         ``KeyboardInterrupt`` from it stops the run like SIGINT)."""
         if self.sc.integrator == "cvodes":
             return run_cvodes(self, on_progress, INTERRUPTED)
+        with single_blas_thread():
+            return self._run_fixed_step(on_progress)
+
+    def _run_fixed_step(self, on_progress: Callable[[float], None] | None) -> SimulationResult:
         plan, h = self.plan, self.sc.dt_s
         t0 = _time.perf_counter()
         with sigint_deferred() as flag:  # SIGINT stops the run between compiled calls
             cm = self.coupled_model()
             chunk = cm.chunk(CHUNK, self.compiled) if cm else None
-            ground = ground_solver(self.model, h, plan.kernel_outputs, plan.delay, self.compiled)
+            ground = half_modal_map(ground_solver(self.model, h, plan.kernel_outputs, plan.delay, self.compiled),
+                                    {r.column for r in self.iface.rail_inputs})
             t_build = _time.perf_counter() - t0
             rec = Recorder(plan, self.girder.maps())
             loop = FixedStepLoop(plan, self.inputs, rec, cm, chunk, ground, self._reporter(on_progress), plan.delay)

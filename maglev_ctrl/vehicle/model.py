@@ -303,6 +303,14 @@ class VehicleModel(NamedModel):
         A, B, C, D = self._jac(g)
         return tuple(np.asarray(ca.DM(M)) for M in (A, B, C, D))
 
+    @cached_property
+    def eigenvalues(self) -> np.ndarray:
+        """Eigenvalues of ``A`` (read-only; computed once per model, and
+        :func:`build_vehicle` returns one model per parameter hash, kind and magnet)."""
+        ev = np.linalg.eigvals(self.A) if self.n_states else np.zeros(0, complex)
+        ev.setflags(write=False)
+        return ev
+
     # ------------------------------------------------------------------ names
     def loop_names(self) -> list[str]:
         return list(self.groups["loops"])

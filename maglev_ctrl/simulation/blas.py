@@ -1,0 +1,31 @@
+"""One BLAS thread for a run's small dense products.
+
+The products of a run are small (the 146-state vehicle: 146 x 146 eigenproblems, 146 x 384
+times 384 x 2048 input maps), far too small for OpenBLAS's threads to pay: on the 2-core
+development machine the vehicle's eigenvalues take 3 ms on one thread and 12 ms on two
+when it is quiet, and with other work on the machine the spinning threads made a whole
+base-case run 5x slower (3.1 s against 0.56 s).  :func:`single_blas_thread` limits every
+BLAS library loaded in the process to one thread for the duration of a block and restores
+the previous setting afterwards (through ``threadpoolctl``; without it, a block that
+changes nothing).
+"""
+
+from __future__ import annotations
+
+from contextlib import nullcontext
+from typing import Any, ContextManager
+
+__all__ = ["single_blas_thread"]
+
+_CONTROLLER: list[Any] = []
+
+
+def single_blas_thread() -> ContextManager:
+    """A context manager: BLAS on one thread inside the block."""
+    if not _CONTROLLER:
+        try:
+            from threadpoolctl import ThreadpoolController
+        except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+            return nullcontext()
+        _CONTROLLER.append(ThreadpoolController())  # the libraries loaded by now (NumPy's, SciPy's)
+    return _CONTROLLER[0].limit(limits=1, user_api="blas")
