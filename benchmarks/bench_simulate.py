@@ -1,112 +1,203 @@
-"""Speed of the coupled time simulation, as ratios against baselines measured in the same
-run on the same machine.
+"""Speed of the coupled time simulation against the targets of the speed issue, every
+ratio against a baseline measured in the same run on the same machine.
 
-    python benchmarks/bench_simulate.py [--quick]
+    python benchmarks/bench_simulate.py [--quick] [--repeat N] [--json FILE]
 
-Cases (3D vehicle, Table 1-5 parameters):
+Cases (3D vehicle, the parameter files' values):
 
-1. the paper's base case (300 km/h, one vehicle, 300 m of track with one 25 m span,
-   7200 steps of 0.5 ms): compiled fast path, first run (includes building and compiling
-   when the code is not in the cache) and cached runs;
-2. the same steps through CasADi's virtual machine (no compiled code): ratio VM / compiled;
-3. the base case by the CVODES reference path (spline inputs, restarts at the support
-   crossings, rtol 1e-6): the first run in the process (which builds the symbolic
-   Jacobian) and a second one, against the compiled fast path: ratio CVODES / fast;
-4. ten vehicles (d_v = 12.1 m) at 230 km/h over one 25 m span: wall time against the
-   simulated time (real-time factor, target > 1) and peak memory of the result;
-5. the base case with the nonlinear magnet (scenario.magnet_model, target <= 2x the linear
-   one) and with a 0.2 ms loop delay on every loop (the delay line), each against the
-   linear undelayed base case measured in the same function (:func:`magnet_and_delay`).
+* base case (300 km/h, one vehicle, 300 m of track with one 25 m span, 30 girder modes,
+  7200 steps of 0.5 ms), smooth track and normal irregularity: the whole
+  ``Simulation(scenario).run()`` (set-up included, compiled code cached) against the
+  solve_ivp RK45 baseline of ``baseline_numpy.py`` (target >= 100x), with the baseline's
+  agreement check (peak midspan deflection and gap deviation within 1 %);
+* its time split (set-up, irregularity inputs, ground phase, compiled kernel, girder free
+  vibration, recording, result assembly) from a profile of the normal case;
+* ten vehicles (d_v = 12.1 m, 230 km/h, one 25 m span, ``train_sec53.toml``) against real
+  time (target >= 3x);
+* the first run in a fresh process with an empty code cache (target <= 10 s) and the
+  build of the coupled model in a fresh process with the code in the cache (target
+  <= 1 s);
+* one vehicle over 10 spans at 40 km/h: wall time against simulated time (target
+  <= 0.25), cached code;
+* peak RSS of a fresh process running 10 vehicles over 10 spans (target <= 1 GB).
+
+``--quick`` runs each timed case once and leaves out the baseline with irregularity, the
+10-span cases and the empty-cache run.  The sweep target is in ``bench_sweep.py``.
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
-import statistics
+import cProfile
+import json
 import os
+import pstats
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
-from maglev_ctrl.config.params import default_params
-from maglev_ctrl.config.scenario import load_scenario
-from maglev_ctrl.simulation.simulate import Simulation
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from baseline_numpy import compare  # noqa: E402
+
+from maglev_ctrl.config.params import models_dir  # noqa: E402
+from maglev_ctrl.config.scenario import load_scenario  # noqa: E402
+from maglev_ctrl.simulation.simulate import Simulation  # noqa: E402
+
+ROWS: list[dict] = []
 
 
-def timed(sim_factory, repeat: int) -> tuple[float, object]:
+def row(case: str, value: float, unit: str, target: str = "", ratio: float | None = None, ok: bool | None = None):
+    ROWS.append({"case": case, "value": value, "unit": unit, "target": target, "ratio": ratio, "ok": ok})
+    r = "" if ratio is None else f"{ratio:9.2f}"
+    verdict = "" if ok is None else ("meets" if ok else "MISSES")
+    print(f"{case:<62} {value:10.3f} {unit:<3} {r:>9}  {target:<16} {verdict}", flush=True)
+
+
+def whole_run(sc, repeat: int) -> tuple[float, object]:
+    """Median wall time of ``Simulation(sc).run()`` (set-up included) after one warm-up run."""
+    Simulation(sc).run()
     times, res = [], None
     for _ in range(repeat):
-        sim = sim_factory()
         t0 = time.perf_counter()
-        res = sim.run()
+        res = Simulation(sc).run()
         times.append(time.perf_counter() - t0)
     return statistics.median(times), res
 
 
+def child(code: str, env: dict | None = None) -> dict:
+    """Run Python ``code`` in a fresh process; it prints one JSON line, which is returned
+    with the child's peak RSS (MB)."""
+    wrapped = code + "\nimport resource, json as _j\nprint(_j.dumps({**OUT, 'rss_mb': " \
+                     "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
+    out = subprocess.run([sys.executable, "-c", wrapped], capture_output=True, text=True,
+                         env={**os.environ, **(env or {})}, check=False)
+    if out.returncode:
+        raise RuntimeError(f"child failed: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+SPLIT = {  # profile entries (file, function) -> part of the run
+    ("simulate.py", "__init__"): "set-up (checks, layout, profile, inputs object)",
+    ("inputs.py", "__call__"): "irregularity inputs",
+    ("ground_map.py", "run"): "ground phase (RK4 map on rigid ground)",
+    ("kernel.py", "run"): "ground phase (RK4 map on rigid ground)",
+    ("~", "<method 'call' of 'casadi._casadi.Function' objects>"): "compiled kernel",
+    ("~", "<built-in method casadi._casadi.Function_call>"): "compiled kernel",
+    ("run_loop.py", "girder_free"): "girder free vibration (closed form)",
+    ("assemble.py", "store_vehicle"): "recording (extremes, stored samples)",
+    ("assemble.py", "store_girder"): "recording (extremes, stored samples)",
+    ("assemble.py", "assemble_result"): "result assembly (quasi-static reference, summaries, checks)",
+}
+
+
+def time_split(sc, n: int = 5) -> dict[str, float]:
+    """Milliseconds per run of each part (cumulative profile times; the profiler's own
+    overhead is in them, so the whole is also given without it)."""
+    Simulation(sc).run()
+    pr = cProfile.Profile()
+    for _ in range(n):
+        pr.enable()
+        Simulation(sc).run()
+        pr.disable()
+    parts: dict[str, float] = {}
+    for (f, _, fn), (_, _, _, ct, _) in pstats.Stats(pr).stats.items():
+        for (fe, name), part in SPLIT.items():
+            if fn == name and (fe == "~" or f.endswith(fe)) and (fe != "simulate.py" or "simulation" in f):
+                parts[part] = parts.get(part, 0.0) + ct / n * 1e3
+    return parts
+
+
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="fewer repetitions, no CVODES case")
+    ap.add_argument("--quick", action="store_true", help="one repetition; no irregular baseline, 10-span or "
+                                                         "empty-cache cases")
+    ap.add_argument("--repeat", type=int, default=5, help="repetitions of each timed run (median)")
+    ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     a = ap.parse_args()
-    rep = 1 if a.quick else 3
+    rep = 1 if a.quick else a.repeat
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the start")
+    print(f"{'case':<62} {'value':>10} {'':<3} {'ratio':>9}  {'target':<16}")
+
     base = load_scenario()
-    print(f"{'case':<52} {'wall s':>9} {'ratio':>9}")
+    grades = ("none",) if a.quick else ("none", "normal")
+    for grade in grades:
+        sc = base.replace(grade=grade)
+        t_tool, res = whole_run(sc, rep)
+        c = compare(sc)
+        label = "smooth track" if grade == "none" else "normal irregularity"
+        row(f"base case, {label}: solve_ivp RK45 baseline", c["wall_s"], "s")
+        row(f"  baseline peak deflection / gap vs toolbox, relative", max(c["rel_deflection"], c["rel_gap"]), "-",
+            "< 0.01", None, max(c["rel_deflection"], c["rel_gap"]) < 0.01)
+        row(f"base case, {label}: Simulation(...).run(), cached", t_tool, "s", ">= 100x baseline",
+            c["wall_s"] / t_tool, c["wall_s"] / t_tool >= 100)
+    if a.quick:
+        t_tool, _ = whole_run(base, rep)
+        row("base case, normal irregularity: Simulation(...).run(), cached", t_tool, "s")
+    t_norm = t_tool
+    parts = time_split(base, 1 if a.quick else 5)
+    for part, ms in parts.items():
+        row(f"  split: {part}", ms, "ms")
 
-    with tempfile.TemporaryDirectory() as empty:  # an empty code cache: build and compile from scratch
-        old = os.environ.get("MAGLEV_CTRL_CACHE")
-        os.environ["MAGLEV_CTRL_CACHE"] = empty
-        t0 = time.perf_counter()
-        first = Simulation(base).run()
-        t_first = time.perf_counter() - t0
-        if old is None:
-            del os.environ["MAGLEV_CTRL_CACHE"]
-        else:
-            os.environ["MAGLEV_CTRL_CACHE"] = old
-    t_fast, res = timed(lambda: Simulation(base), rep)
-    print(f"{'base case, first run (build + compile, empty cache)':<52} {t_first:9.3f}")
-    print(f"{'base case, compiled, cached (median)':<52} {t_fast:9.3f} {1.0:9.2f}")
-    print(f"{'  simulated time / wall time':<52} {'':9} {res.summary['simulated_time_s'] / t_fast:9.1f}")
-    t_vm, _ = timed(lambda: Simulation(base, compiled=False), 1)
-    print(f"{'base case, CasADi virtual machine':<52} {t_vm:9.3f} {t_vm / t_fast:9.2f}")
-
-    if not a.quick:
-        cv = base.replace(integrator="cvodes", cvodes_rtol=1e-6)
-        t_cv1, _ = timed(lambda: Simulation(cv), 1)
-        t_cv, _ = timed(lambda: Simulation(cv), 1)
-        print(f"{'base case, CVODES reference (rtol 1e-6), first run':<52} {t_cv1:9.3f} {t_cv1 / t_fast:9.2f}")
-        print(f"{'base case, CVODES reference (rtol 1e-6), second run':<52} {t_cv:9.3f} {t_cv / t_fast:9.2f}")
-
-    train = load_scenario(overrides={"scenario.n_vehicles": 10, "scenario.speed_kmh": 230.0,
-                                     "scenario.layout.run_in_m": 50.0, "scenario.layout.run_out_m": 25.0,
-                                     "scenario.output.vehicle_channels": ["cabin"]})
-    Simulation(train).run()  # build and compile once
-    t_tr, r = timed(lambda: Simulation(train), rep)
+    train = load_scenario(models_dir() / "train_sec53.toml", overrides={"scenario.speed_kmh": 230.0})
+    t_tr, r = whole_run(train, rep)
     T = r.summary["simulated_time_s"]
-    print(f"{'10 vehicles, 230 km/h, one 25 m span (cached)':<52} {t_tr:9.3f}")
-    print(f"{'  simulated time / wall time (target > 1)':<52} {'':9} {T / t_tr:9.2f}")
-    nbytes = sum(v.nbytes for v in r.channels.values())
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"{'  result size MB / peak RSS MB of this process':<52} {nbytes / 2**20:9.1f} {rss:9.0f}")
-    del first
-    magnet_and_delay(rep)
+    row("10 vehicles, 230 km/h, one 25 m span, cached", t_tr, "s", ">= 3x real time", T / t_tr, T / t_tr >= 3)
+
+    build = child("import time\nfrom maglev_ctrl.simulation.simulate import Simulation\n"
+                  "t0 = time.perf_counter(); sim = Simulation(); t1 = time.perf_counter()\n"
+                  "r = sim.run(); OUT = {'setup_s': t1 - t0, 'build_s': r.timing['build_s']}")
+    total = build["setup_s"] + build["build_s"]
+    row("base case, fresh process, cached code: set-up + build", total, "s", "<= 1 s", None, total <= 1.0)
+    row("  of which the coupled model's build and code load", build["build_s"], "s")
+    if not a.quick:
+        sim = Simulation(base, compiled=False)
+        t0 = time.perf_counter()
+        sim.run()
+        t_vm = time.perf_counter() - t0
+        row("base case through CasADi's virtual machine (no compiled code)", t_vm, "s", "", t_vm / t_norm)
+    if not a.quick:
+        with tempfile.TemporaryDirectory() as empty:
+            first = child("import time; t0 = time.perf_counter()\n"
+                          "from maglev_ctrl.simulation.simulate import Simulation\n"
+                          "Simulation().run(); OUT = {'wall_s': time.perf_counter() - t0}",
+                          {"MAGLEV_CTRL_CACHE": empty})
+        row("base case, first run, fresh process, empty code cache", first["wall_s"], "s", "<= 10 s", None,
+            first["wall_s"] <= 10.0)
+        long_run(rep)
+    if a.json:
+        Path(a.json).write_text(json.dumps(ROWS, indent=1))
     return 0
 
 
-def magnet_and_delay(rep: int) -> None:
-    """Case 5: nonlinear magnet and loop delay line against the linear base case (cached runs)."""
-    base = load_scenario()
-    nonlinear = load_scenario(overrides={"scenario.magnet_model": "nonlinear"})
-    delayed = default_params().with_overrides({"controller.loop_delay_s": 0.2e-3})
-    for sc, p in ((base, None), (nonlinear, None), (base, delayed), (nonlinear, delayed)):
-        Simulation(sc, p).run()  # build and compile once
-    t_lin, _ = timed(lambda: Simulation(base), rep)
-    t_nl, _ = timed(lambda: Simulation(nonlinear), rep)
-    t_del, _ = timed(lambda: Simulation(base, delayed), rep)
-    t_nld, _ = timed(lambda: Simulation(nonlinear, delayed), rep)
-    print(f"{'base case, linear magnet (cached)':<52} {t_lin:9.3f} {1.0:9.2f}")
-    print(f"{'base case, nonlinear magnet (target <= 2x)':<52} {t_nl:9.3f} {t_nl / t_lin:9.2f}")
-    print(f"{'base case, linear, 0.2 ms delay line on all loops':<52} {t_del:9.3f} {t_del / t_lin:9.2f}")
-    print(f"{'  nonlinear + delay line / nonlinear (its own cost)':<52} {t_nld:9.3f} {t_nld / t_nl:9.2f}")
+def long_run(rep: int) -> None:
+    """The 10-span cases: one vehicle at 40 km/h (cached) and the peak RSS of 10 vehicles."""
+    spans = load_scenario(overrides={"scenario.layout.n_spans": 10, "scenario.speed_kmh": 40.0,
+                                     "scenario.layout.run_in_m": 10.0, "scenario.layout.run_out_m": 10.0})
+    t0 = time.perf_counter()
+    res = Simulation(spans).run()
+    row("1 vehicle, 10 spans, 40 km/h: first run in this process", time.perf_counter() - t0, "s")
+    t_sp, res = whole_run(spans, max(1, rep // 3))
+    T = res.summary["simulated_time_s"]
+    row("1 vehicle, 10 spans, 40 km/h, cached: wall / simulated time", t_sp, "s", "<= 0.25", t_sp / T,
+        t_sp / T <= 0.25)
+    code = ("from maglev_ctrl.config.params import models_dir\n"
+            "from maglev_ctrl.config.scenario import load_scenario\n"
+            "from maglev_ctrl.simulation.simulate import Simulation\n"
+            "sc = load_scenario(models_dir() / 'train_sec53.toml', overrides={'scenario.speed_kmh': 230.0, "
+            "'scenario.layout.n_spans': 10})\n"
+            "r = Simulation(sc).run(); OUT = {'simulated_s': r.summary['simulated_time_s'], "
+            "'result_mb': sum(v.nbytes for v in r.channels.values()) / 2**20}")
+    t0 = time.perf_counter()
+    rss = child(code)
+    row("10 vehicles, 10 spans, 230 km/h: wall time of the fresh process", time.perf_counter() - t0, "s")
+    row("10 vehicles, 10 spans: stored channels", rss["result_mb"], "MB")
+    row("10 vehicles, 10 spans: peak RSS of the process", rss["rss_mb"], "MB", "<= 1024 MB", None,
+        rss["rss_mb"] <= 1024)
 
 
 if __name__ == "__main__":

@@ -206,3 +206,11 @@ def test_sweep_records_version_parameters_and_scenario(tmp_path):
     assert meta["version"] == __version__
     assert meta["params"]["controller.k4"] == 26400.0
     assert meta["scenario"]["model"] == "2d" and meta["scenario"]["run_in_m"] == 10.0
+
+
+def test_longest_first_orders_runs_by_cost():
+    """The workers get the costliest runs first: vehicle-steps grow with the number of
+    vehicles and as 1 / speed (three vehicles at 100 km/h cost less than one at 20 km/h)."""
+    spec = sweep.SweepSpec((500.0, 20.0, 100.0), axes=(("scenario.n_vehicles", (1, 3)),))
+    order = [(r["scenario.n_vehicles"], r["scenario.speed_kmh"]) for r in sweep.longest_first(spec, spec.runs())]
+    assert order == [(3, 20.0), (1, 20.0), (3, 100.0), (1, 100.0), (3, 500.0), (1, 500.0)]

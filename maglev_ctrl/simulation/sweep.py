@@ -42,7 +42,7 @@ from .atomic import append_line, atomic_write
 from .channels import SWEEP_SUMMARY_KEYS, unrecorded_summaries
 
 __all__ = ["SweepSpec", "SweepPlan", "parse_range", "parse_axis", "prepare_sweep", "run_sweep", "read_table",
-           "run_id", "SUMMARY_KEYS"]
+           "longest_first", "run_id", "SUMMARY_KEYS"]
 
 SUMMARY_KEYS = SWEEP_SUMMARY_KEYS
 DEFAULT_CHANNELS = ("span1.mid.deflection", "span1.mid.acceleration", "span1.quarter.deflection",
@@ -302,8 +302,35 @@ def prepare_sweep(spec: SweepSpec, out_dir: str | Path, resume: bool = False,
     return plan
 
 
+def _cost(spec: SweepSpec, overrides: Mapping[str, Any]) -> float:
+    """A run's relative cost: vehicle-steps, (track + train length) / speed / dt times the
+    number of vehicles (a parked run: its duration); infinite for a configuration that
+    fails to load (it fails at once in its worker)."""
+    try:
+        cfg = spec.config.with_overrides(overrides)
+    except (ParameterError, ValueError):
+        return math.inf
+    sc, p = cfg.scenario, cfg.params
+    if sc.speed > 0:
+        span = p["guideway.span_length"] if "guideway.span_length" in p else 25.0
+        length = sc.run_in_m + sc.run_out_m + max(sc.n_spans, len(sc.units)) * span
+        t_end = (length + (sc.n_vehicles - 1) * sc.vehicle_spacing_m) / sc.speed + sc.extra_time_s
+    else:
+        t_end = sc.duration_s
+    return t_end / sc.dt_s * sc.n_vehicles
+
+
+def longest_first(spec: SweepSpec, runs: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The runs ordered by estimated cost (:func:`_cost`), the longest first, so that the
+    workers finish together (at 20 km/h a run of the Sec. 5.3 train costs 25 times one at
+    500 km/h)."""
+    return sorted(runs, key=lambda r: -_cost(spec, r))
+
+
 def _execute(plan: SweepPlan, workers: int, client, record: Callable[[dict], None]) -> None:
     todo, spec = plan.todo, plan.spec
+    if workers > 1 or client is not None:
+        todo = longest_first(spec, todo)
     if client is not None:
         from dask.distributed import as_completed as dask_completed
 
