@@ -23,6 +23,8 @@ Cases (3D vehicle, the parameter files' values):
 
 ``--quick`` runs each timed case once and leaves out the baseline with irregularity, the
 10-span cases and the empty-cache run.  The sweep target is in ``bench_sweep.py``.
+``--readme README.md [--sweep-json FILE]`` rewrites the README's Performance table from
+this run (and a ``bench_sweep.py --json`` file).
 """
 
 from __future__ import annotations
@@ -118,9 +120,12 @@ def main() -> int:
                                                          "empty-cache cases")
     ap.add_argument("--repeat", type=int, default=5, help="repetitions of each timed run (median)")
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    ap.add_argument("--readme", metavar="FILE", help="regenerate the Performance table in this README")
+    ap.add_argument("--sweep-json", metavar="FILE", help="bench_sweep.py --json output to add to the table")
     a = ap.parse_args()
     rep = 1 if a.quick else a.repeat
-    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the start")
+    load0 = os.getloadavg()[0]
+    print(f"machine: {os.cpu_count()} cores, load average {load0:.2f} at the start")
     print(f"{'case':<62} {'value':>10} {'':<3} {'ratio':>9}  {'target':<16}")
 
     base = load_scenario()
@@ -171,7 +176,35 @@ def main() -> int:
         long_run(rep)
     if a.json:
         Path(a.json).write_text(json.dumps(ROWS, indent=1))
+    if a.readme:
+        sweep = json.loads(Path(a.sweep_json).read_text()) if a.sweep_json else None
+        write_readme(Path(a.readme), load0, os.getloadavg()[0], sweep)
     return 0
+
+
+START, END = "<!-- performance-table:start -->", "<!-- performance-table:end -->"
+
+
+def write_readme(path: Path, load0: float, load1: float, sweep: dict | None) -> None:
+    """Replace the block between the performance-table markers with this run's rows."""
+    quiet = "quiet" if max(load0, load1) < 1.5 else "shared with other work"
+    lines = [f"Measured by `benchmarks/bench_simulate.py`{' and `benchmarks/bench_sweep.py`' if sweep else ''} on the "
+             f"{os.cpu_count()}-core development machine, {quiet} (load average {load0:.1f} at the start, "
+             f"{load1:.1f} at the end); every ratio against a baseline timed in the same run.", "",
+             "| case | value | ratio | target | |", "|---|---|---|---|---|"]
+    for r in ROWS:
+        ratio = "" if r["ratio"] is None else f"{r['ratio']:.3g}"
+        verdict = "" if r["ok"] is None else ("meets" if r["ok"] else "misses")
+        lines.append(f"| {r['case'].strip()} | {r['value']:.4g} {r['unit']} | {ratio} | {r['target']} | {verdict} |")
+    if sweep:
+        lines.append(f"| sweep of {sweep['runs']} runs (Sec. 5.3 train, 3D), {sweep['workers']} workers against one "
+                     f"process | {sweep['parallel_s']:.1f} s against {sweep['serial_s']:.1f} s | "
+                     f"{sweep['speedup']:.3g} | >= 1.9x | {'meets' if sweep['speedup'] >= 1.9 else 'misses'} |")
+        lines.append(f"| sweep: each run's slowdown side by side; start-up and tail | "
+                     f"{sweep['side_by_side_slowdown']:.3g}x; {sweep['startup_and_tail_s']:.1f} s | | | |")
+    text = path.read_text()
+    i, j = text.index(START) + len(START), text.index(END)
+    path.write_text(text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:])
 
 
 def long_run(rep: int) -> None:

@@ -4,11 +4,18 @@ one after another in one process (both measured here, in this run).
 
     python benchmarks/bench_sweep.py [--workers 2] [--speeds 20:500:10] [--model 3d]
 
-Prints the two wall times and their ratio (the parallel speed-up)."""
+Prints the two wall times and their ratio (the parallel speed-up, target >= 1.9x on 2
+workers), and where the parallel efficiency goes, from the runs' own wall times in the
+tables: the slowdown of each run when the workers run side by side (the sum of the runs'
+times, parallel against one process: cores, caches and memory shared) and the rest
+(start-up of the worker processes and the tail where a worker has nothing left to do).
+``--json FILE`` writes the figures for the README's table (``bench_simulate.py --readme``)."""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 import tempfile
 import time
@@ -24,6 +31,7 @@ def main() -> int:
     ap.add_argument("--speeds", default="20:500:10")
     ap.add_argument("--model", default="3d")
     ap.add_argument("--keep", metavar="DIR", help="keep the parallel sweep's table in DIR")
+    ap.add_argument("--json", metavar="FILE", help="write the figures as JSON")
     a = ap.parse_args()
     spec = sweep.SweepSpec(tuple(sweep.parse_range(a.speeds)), str(models_dir() / "train_sec53.toml"),
                            base_overrides=(f'scenario.model="{a.model}"',),
@@ -52,8 +60,20 @@ def main() -> int:
             if x != y:
                 worst = max(worst, abs(x - y) / max(abs(x), abs(y)))
     n = len(spec.runs())
+    load = os.getloadavg()[0]
+    sum_p, sum_s = (sum(float(r["wall_s"]) for r in rows) for rows in (rows_p, rows_s))
+    ideal = sum_p / a.workers
     print(f"{n} runs ({a.model}, 10 vehicles): {a.workers} workers {t_par:.1f} s, one process {t_ser:.1f} s, "
-          f"speed-up {t_ser / t_par:.2f}x; largest relative difference between the tables {worst:.2e}")
+          f"speed-up {t_ser / t_par:.2f}x (target >= 1.9x); largest relative difference between the tables "
+          f"{worst:.2e}; load average {load:.2f} at the end")
+    print(f"  runs side by side are {sum_p / sum_s:.2f}x slower each (sum of run times {sum_p:.1f} s against "
+          f"{sum_s:.1f} s); start-up and tail {t_par - ideal:.1f} s of the {t_par:.1f} s "
+          f"(perfect sharing of the parallel runs' work: {ideal:.1f} s)")
+    if a.json:
+        with open(a.json, "w") as fh:
+            json.dump({"runs": n, "workers": a.workers, "parallel_s": t_par, "serial_s": t_ser,
+                       "speedup": t_ser / t_par, "side_by_side_slowdown": sum_p / sum_s,
+                       "startup_and_tail_s": t_par - ideal, "load_average_end": load}, fh, indent=1)
     return 0 if worst < 1e-9 else 1
 
 
