@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from ..guideway.layout import Layout
-from ..guideway.modal import ModalModel
+from ..guideway.modal import NUMPY, ModalModel, on_unit
 from ..vehicle.interface import VehicleInterface
 from .channels import GIRDER_QUANTITIES, point_label
 from .timeline import Timeline
@@ -98,7 +98,7 @@ class GirderOutputs:
         qs = np.zeros((len(tt), self.modes.n_modes))
         for x0 in timeline.X0:
             for xo, w in zip(offs, W):
-                qs += self.modes.static_histories((x0 + xo + timeline.speed * tt)[:, None], [w])
+                _add_static(qs, self.modes, x0 + xo + timeline.speed * tt, w)
         static_points = [(s, f"span{s + 1}.{point_label(f)}.", xi, True) for s, f, xi in self.points()]
         static_points += [(s, f"span{s + 1}.{label}.", xi, False) for s, label, xi, q in self.check_points()
                           if "deflection" in q]
@@ -110,3 +110,16 @@ class GirderOutputs:
                 full[on] = (qs * self.modes.recovery_rows(s, [xi], qn)[1][0]).sum(axis=1)
                 out[base + name] = full
         return out
+
+
+def _add_static(qs: np.ndarray, modes: ModalModel, x: np.ndarray, force: float) -> None:
+    """Add the quasi-static modal vector of a vertical point load ``force`` (N) at the
+    positions ``x`` (one per row of ``qs``): the values of
+    :meth:`~maglev_ctrl.guideway.modal.ModalModel.static_histories`, evaluated unit by
+    unit on the rows whose point the unit holds (:func:`~maglev_ctrl.guideway.modal.on_unit`)
+    instead of every unit at every row (a 10-span layout: a tenth of the work)."""
+    for s in range(modes.n_units):
+        rows = np.flatnonzero(on_unit(x, modes.starts[s], modes.lengths[s]))
+        if len(rows):
+            Wu = modes.unit_shapes(NUMPY, s, x[rows] - modes.starts[s])[0][0]
+            qs[rows] += Wu * force / modes.omegas ** 2
