@@ -60,9 +60,11 @@ def row(case: str, value: float, unit: str, target: str = "", ratio: float | Non
     print(f"{case:<62} {value:10.3f} {unit:<3} {r:>9}  {target:<16} {verdict}", flush=True)
 
 
-def whole_run(sc, repeat: int) -> tuple[float, object]:
-    """Median wall time of ``Simulation(sc).run()`` (set-up included) after one warm-up run."""
-    Simulation(sc).run()
+def whole_run(sc, repeat: int, warm_up: bool = True) -> tuple[float, object]:
+    """Median wall time of ``Simulation(sc).run()`` (set-up included), after one warm-up
+    run (code compiled or loaded, profile grids built) unless ``warm_up`` is False."""
+    if warm_up:
+        Simulation(sc).run()
     times, res = [], None
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -214,7 +216,7 @@ def long_run(rep: int) -> None:
     t0 = time.perf_counter()
     res = Simulation(spans).run()
     row("1 vehicle, 10 spans, 40 km/h: first run in this process", time.perf_counter() - t0, "s")
-    t_sp, res = whole_run(spans, max(1, rep // 3))
+    t_sp, res = whole_run(spans, 1, warm_up=False)
     T = res.summary["simulated_time_s"]
     row("1 vehicle, 10 spans, 40 km/h, cached: wall / simulated time", t_sp, "s", "<= 0.25", t_sp / T,
         t_sp / T <= 0.25)
