@@ -222,9 +222,10 @@ def main() -> int:
     ok = c["rel_deflection"] < 0.01 and c["rel_gap"] < 0.01
     print(f"solve_ivp RK45 rtol {RTOL:g} on the NumPy model ({a.grade}, {a.speed_kmh:g} km/h): "
           f"{c['wall_s']:.2f} s, {c['nfev']} right-hand side calls")
+    verdict = "agree within 1 %" if ok else "DIFFER by more than 1 %"
     print(f"  peak midspan deflection {c['deflection_m'] * 1e3:.4f} mm (toolbox {c['deflection_ref_m'] * 1e3:.4f} mm, "
           f"{c['rel_deflection']:.2%}); peak gap deviation {c['gap_m'] * 1e3:.4f} mm (toolbox "
-          f"{c['gap_ref_m'] * 1e3:.4f} mm, {c['rel_gap']:.2%}): {'agree within 1 %' if ok else 'DIFFER by more than 1 %'}")
+          f"{c['gap_ref_m'] * 1e3:.4f} mm, {c['rel_gap']:.2%}): {verdict}")
     return 0 if ok else 1
 
 
