@@ -85,3 +85,17 @@ def test_half_modal_map_is_the_full_map():
     assert np.abs(Yb - Ya).max() < 1e-11 * np.abs(Ya).max()
     x_rest, Y_rest = fast.run(np.zeros(model.n_states), *np.zeros((3, model.n_inputs, n)))
     assert not x_rest.any() and not Y_rest.any() and Y_rest.shape == Ya.shape
+
+
+def test_single_blas_thread_limits_and_restores():
+    """Inside the block every BLAS library runs one thread; afterwards the previous
+    setting is back."""
+    threadpoolctl = pytest.importorskip("threadpoolctl")
+    from maglev_ctrl.simulation.blas import single_blas_thread
+
+    before = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+    with single_blas_thread():
+        inside = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+    after = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
+    assert inside and set(inside) == {1}
+    assert after == before
