@@ -14,7 +14,7 @@ static weight on the girder, and the sensors' chain rule ``phi q' + V phi' q``,
 ``phi q'' + 2 V phi' q' + V^2 phi'' q``.  The irregularity fades in over ``taper_m`` by
 the raised cosine, as in the toolbox.
 
-It prints its wall time, the number of right-hand side calls, and the peak midspan
+It prints its wall and CPU time, the number of right-hand side calls, and the peak midspan
 deflection and gap deviation against the toolbox's own run of the same scenario (the
 check: within 1 %).
 """
@@ -166,12 +166,12 @@ class SimpleSpanSystem:
         return np.concatenate([xdot, qd, qdd])
 
     def run(self, n_out: int):
-        """Integrate over the track; returns (wall s, peak midspan deflection m, peak |gap
-        deviation| m, number of right-hand side calls)."""
+        """Integrate over the track; returns (wall s, CPU s, peak midspan deflection m, peak
+        |gap deviation| m, number of right-hand side calls)."""
         y0 = np.zeros(self.nx + 2 * self.nm)
         t_eval = np.linspace(0.0, self.t_end, n_out)
         self.n_calls = 0
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         # two pieces, split where the first point reaches the span: on a smooth track the
         # vehicle rests until then and the adaptive steps would otherwise jump the span
         t_on = (self.start - self.X0 - max(self.mx.max(), self.sx.max())) / self.V
@@ -185,7 +185,7 @@ class SimpleSpanSystem:
             ys.append(sol.y[:, :-1])
             nfev += sol.nfev
             y0 = sol.y[:, -1]
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         sol.t, sol.y, sol.nfev = np.concatenate(ts), np.hstack(ys), nfev
         phi_mid = self.c_b * np.sin(self.n["vertical"] * np.pi / 2)
         defl = phi_mid @ sol.y[self.nx:self.nx + self.nv]
@@ -193,7 +193,7 @@ class SimpleSpanSystem:
         for k, t in enumerate(sol.t):  # the gap outputs need the inputs at each output time
             self.rhs(t, sol.y[:, k])
             gap = max(gap, float(np.abs(self.Cg @ sol.y[:self.nx, k] + self.Dg @ self._u).max()))
-        return wall, float(defl.max()), gap, sol.nfev
+        return wall, cpu, float(defl.max()), gap, sol.nfev
 
 
 def compare(sc, p=None) -> dict:
@@ -205,9 +205,9 @@ def compare(sc, p=None) -> dict:
     res = Simulation(sc, p).run()
     system = SimpleSpanSystem(sc, p)
     n = len(res.time)
-    wall, defl, gap, nfev = system.run(n)
+    wall, cpu, defl, gap, nfev = system.run(n)
     d_ref, g_ref = res.summary["girder_midspan_deflection_max_m"], res.summary["gap_deviation_max_m"]
-    return {"wall_s": wall, "nfev": nfev, "deflection_m": defl, "deflection_ref_m": d_ref,
+    return {"wall_s": wall, "cpu_s": cpu, "nfev": nfev, "deflection_m": defl, "deflection_ref_m": d_ref,
             "gap_m": gap, "gap_ref_m": g_ref, "rel_deflection": abs(defl / d_ref - 1),
             "rel_gap": abs(gap / g_ref - 1)}
 
@@ -221,7 +221,7 @@ def main() -> int:
     c = compare(sc)
     ok = c["rel_deflection"] < 0.01 and c["rel_gap"] < 0.01
     print(f"solve_ivp RK45 rtol {RTOL:g} on the NumPy model ({a.grade}, {a.speed_kmh:g} km/h): "
-          f"{c['wall_s']:.2f} s, {c['nfev']} right-hand side calls")
+          f"{c['wall_s']:.2f} s ({c['cpu_s']:.2f} s CPU), {c['nfev']} right-hand side calls")
     verdict = "agree within 1 %" if ok else "DIFFER by more than 1 %"
     print(f"  peak midspan deflection {c['deflection_m'] * 1e3:.4f} mm (toolbox {c['deflection_ref_m'] * 1e3:.4f} mm, "
           f"{c['rel_deflection']:.2%}); peak gap deviation {c['gap_m'] * 1e3:.4f} mm (toolbox "

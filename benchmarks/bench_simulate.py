@@ -53,24 +53,31 @@ from maglev_ctrl.simulation.simulate import Simulation  # noqa: E402
 ROWS: list[dict] = []
 
 
-def row(case: str, value: float, unit: str, target: str = "", ratio: float | None = None, ok: bool | None = None):
-    ROWS.append({"case": case, "value": value, "unit": unit, "target": target, "ratio": ratio, "ok": ok})
-    r = "" if ratio is None else f"{ratio:9.2f}"
-    verdict = "" if ok is None else ("meets" if ok else "MISSES")
-    print(f"{case:<62} {value:10.3f} {unit:<3} {r:>9}  {target:<16} {verdict}", flush=True)
+def row(case: str, value: float, unit: str, target: str = "", ratio: float | None = None, ok: bool | None = None,
+        cpu: float | None = None, cpu_ratio: float | None = None, cpu_ok: bool | None = None):
+    """One line of the table: the wall-time value, ratio and verdict, and the same from the
+    CPU time of this process where it is measured (on a machine shared with other work
+    the CPU time of a single-threaded run is the better estimate of its quiet wall time)."""
+    ROWS.append({"case": case, "value": value, "unit": unit, "target": target, "ratio": ratio, "ok": ok,
+                 "cpu": cpu, "cpu_ratio": cpu_ratio, "cpu_ok": cpu_ok})
+    f = lambda v, w: "" if v is None else f"{v:{w}.3f}"  # noqa: E731
+    verdict = lambda v: "" if v is None else ("meets" if v else "MISSES")  # noqa: E731
+    print(f"{case:<66} {value:9.3f} {unit:<3} {f(cpu, 9):>9} {f(ratio, 9):>9} {f(cpu_ratio, 9):>9}  {target:<16} "
+          f"{verdict(ok)} {verdict(cpu_ok)}", flush=True)
 
 
-def whole_run(sc, repeat: int, warm_up: bool = True) -> tuple[float, object]:
-    """Median wall time of ``Simulation(sc).run()`` (set-up included), after one warm-up
-    run (code compiled or loaded, profile grids built) unless ``warm_up`` is False."""
+def whole_run(sc, repeat: int, warm_up: bool = True) -> tuple[float, float, object]:
+    """Median wall and CPU time of ``Simulation(sc).run()`` (set-up included), after one
+    warm-up run (code compiled or loaded, profile grids built) unless ``warm_up`` is False."""
     if warm_up:
         Simulation(sc).run()
-    times, res = [], None
+    walls, cpus, res = [], [], None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = Simulation(sc).run()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), res
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return statistics.median(walls), statistics.median(cpus), res
 
 
 def child(code: str, env: dict | None = None) -> dict:
@@ -100,10 +107,11 @@ SPLIT = {  # profile entries (file, function) -> part of the run
 
 
 def time_split(sc, n: int = 5) -> dict[str, float]:
-    """Milliseconds per run of each part (cumulative profile times; the profiler's own
-    overhead is in them, so the whole is also given without it)."""
+    """CPU milliseconds per run of each part (cumulative profile times, measured with the
+    process's CPU clock so that other work on the machine does not enter; the profiler's
+    own overhead is in them)."""
     Simulation(sc).run()
-    pr = cProfile.Profile()
+    pr = cProfile.Profile(time.process_time)
     for _ in range(n):
         pr.enable()
         Simulation(sc).run()
@@ -128,53 +136,61 @@ def main() -> int:
     rep = 1 if a.quick else a.repeat
     load0 = os.getloadavg()[0]
     print(f"machine: {os.cpu_count()} cores, load average {load0:.2f} at the start")
-    print(f"{'case':<62} {'value':>10} {'':<3} {'ratio':>9}  {'target':<16}")
+    print(f"{'case':<66} {'wall':>9} {'':<3} {'CPU':>9} {'ratio':>9} {'CPU ratio':>9}  {'target':<16} wall CPU")
 
     base = load_scenario()
     grades = ("none",) if a.quick else ("none", "normal")
     for grade in grades:
         sc = base.replace(grade=grade)
-        t_tool, res = whole_run(sc, rep)
+        t_tool, c_tool, res = whole_run(sc, rep)
         c = compare(sc)
         label = "smooth track" if grade == "none" else "normal irregularity"
-        row(f"base case, {label}: solve_ivp RK45 baseline", c["wall_s"], "s")
-        row(f"  baseline peak deflection / gap vs toolbox, relative", max(c["rel_deflection"], c["rel_gap"]), "-",
-            "< 0.01", None, max(c["rel_deflection"], c["rel_gap"]) < 0.01)
-        row(f"base case, {label}: Simulation(...).run(), cached", t_tool, "s", ">= 100x baseline",
-            c["wall_s"] / t_tool, c["wall_s"] / t_tool >= 100)
+        row(f"base case, {label}: solve_ivp RK45 baseline", c["wall_s"], "s", cpu=c["cpu_s"])
+        rel = max(c["rel_deflection"], c["rel_gap"])
+        row("  baseline peak deflection / gap vs toolbox, relative", rel, "-", "< 0.01", None, rel < 0.01)
+        r_w, r_c = c["wall_s"] / t_tool, c["cpu_s"] / c_tool
+        row(f"base case, {label}: Simulation(...).run(), cached", t_tool, "s", ">= 100x baseline", r_w, r_w >= 100,
+            c_tool, r_c, r_c >= 100)
     if a.quick:
-        t_tool, _ = whole_run(base, rep)
-        row("base case, normal irregularity: Simulation(...).run(), cached", t_tool, "s")
-    t_norm = t_tool
+        t_tool, c_tool, _ = whole_run(base, rep)
+        row("base case, normal irregularity: Simulation(...).run(), cached", t_tool, "s", cpu=c_tool)
+    t_norm, c_norm = t_tool, c_tool
     parts = time_split(base, 1 if a.quick else 5)
     for part, ms in parts.items():
-        row(f"  split: {part}", ms, "ms")
+        row(f"  split (CPU): {part}", ms, "ms")
 
     train = load_scenario(models_dir() / "train_sec53.toml", overrides={"scenario.speed_kmh": 230.0})
-    t_tr, r = whole_run(train, rep)
+    t_tr, c_tr, r = whole_run(train, rep)
     T = r.summary["simulated_time_s"]
-    row("10 vehicles, 230 km/h, one 25 m span, cached", t_tr, "s", ">= 3x real time", T / t_tr, T / t_tr >= 3)
+    row("10 vehicles, 230 km/h, one 25 m span, cached: simulated / wall", t_tr, "s", ">= 3x real time", T / t_tr,
+        T / t_tr >= 3, c_tr, T / c_tr, T / c_tr >= 3)
 
     build = child("import time\nfrom maglev_ctrl.simulation.simulate import Simulation\n"
-                  "t0 = time.perf_counter(); sim = Simulation(); t1 = time.perf_counter()\n"
-                  "r = sim.run(); OUT = {'setup_s': t1 - t0, 'build_s': r.timing['build_s']}")
+                  "t0, c0 = time.perf_counter(), time.process_time(); sim = Simulation()\n"
+                  "t1, c1 = time.perf_counter(), time.process_time(); cm = sim.coupled_model(); cm.chunk(128)\n"
+                  "OUT = {'setup_s': t1 - t0, 'build_s': time.perf_counter() - t1, "
+                  "'cpu_s': time.process_time() - c0}")
     total = build["setup_s"] + build["build_s"]
-    row("base case, fresh process, cached code: set-up + build", total, "s", "<= 1 s", None, total <= 1.0)
+    row("base case, fresh process, cached code: set-up + build", total, "s", "<= 1 s", None, total <= 1.0,
+        build["cpu_s"], None, build["cpu_s"] <= 1.0)
     row("  of which the coupled model's build and code load", build["build_s"], "s")
     if not a.quick:
         sim = Simulation(base, compiled=False)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sim.run()
-        t_vm = time.perf_counter() - t0
-        row("base case through CasADi's virtual machine (no compiled code)", t_vm, "s", "", t_vm / t_norm)
+        t_vm, c_vm = time.perf_counter() - t0, time.process_time() - c0
+        row("base case through CasADi's virtual machine (no compiled code) / compiled", t_vm, "s", "", t_vm / t_norm,
+            None, c_vm, c_vm / c_norm)
     if not a.quick:
         with tempfile.TemporaryDirectory() as empty:
-            first = child("import time; t0 = time.perf_counter()\n"
+            first = child("import time, resource; t0 = time.perf_counter()\n"
                           "from maglev_ctrl.simulation.simulate import Simulation\n"
-                          "Simulation().run(); OUT = {'wall_s': time.perf_counter() - t0}",
+                          "Simulation().run(); OUT = {'wall_s': time.perf_counter() - t0, 'cpu_s': sum("
+                          "getattr(resource.getrusage(w), f) for w in (resource.RUSAGE_SELF, "
+                          "resource.RUSAGE_CHILDREN) for f in ('ru_utime', 'ru_stime'))}",
                           {"MAGLEV_CTRL_CACHE": empty})
-        row("base case, first run, fresh process, empty code cache", first["wall_s"], "s", "<= 10 s", None,
-            first["wall_s"] <= 10.0)
+        row("base case, first run, fresh process, empty code cache (CPU: with the C compiler)", first["wall_s"],
+            "s", "<= 10 s", None, first["wall_s"] <= 10.0, first["cpu_s"], None, first["cpu_s"] <= 10.0)
         long_run(rep)
     if a.json:
         Path(a.json).write_text(json.dumps(ROWS, indent=1))
@@ -193,17 +209,19 @@ def write_readme(path: Path, load0: float, load1: float, sweep: dict | None) -> 
     lines = [f"Measured by `benchmarks/bench_simulate.py`{' and `benchmarks/bench_sweep.py`' if sweep else ''} on the "
              f"{os.cpu_count()}-core development machine, {quiet} (load average {load0:.1f} at the start, "
              f"{load1:.1f} at the end); every ratio against a baseline timed in the same run.", "",
-             "| case | value | ratio | target | |", "|---|---|---|---|---|"]
+             "| case | wall | CPU | ratio (wall) | ratio (CPU) | target | wall, CPU |", "|---|---|---|---|---|---|---|"]
+    g = lambda v, unit="": "" if v is None else f"{v:.3g}{unit}"  # noqa: E731
+    verdict = lambda v: "" if v is None else ("meets" if v else "misses")  # noqa: E731
     for r in ROWS:
-        ratio = "" if r["ratio"] is None else f"{r['ratio']:.3g}"
-        verdict = "" if r["ok"] is None else ("meets" if r["ok"] else "misses")
-        lines.append(f"| {r['case'].strip()} | {r['value']:.4g} {r['unit']} | {ratio} | {r['target']} | {verdict} |")
+        verdicts = ", ".join(x for x in (verdict(r["ok"]), verdict(r["cpu_ok"])) if x)
+        lines.append(f"| {r['case'].strip()} | {r['value']:.4g} {r['unit']} | {g(r['cpu'], ' s')} | {g(r['ratio'])} | "
+                     f"{g(r['cpu_ratio'])} | {r['target']} | {verdicts} |")
     if sweep:
         lines.append(f"| sweep of {sweep['runs']} runs (Sec. 5.3 train, 3D), {sweep['workers']} workers against one "
-                     f"process | {sweep['parallel_s']:.1f} s against {sweep['serial_s']:.1f} s | "
-                     f"{sweep['speedup']:.3g} | >= 1.9x | {'meets' if sweep['speedup'] >= 1.9 else 'misses'} |")
+                     f"process | {sweep['parallel_s']:.1f} s against {sweep['serial_s']:.1f} s | | "
+                     f"{sweep['speedup']:.3g} | | >= 1.9x | {'meets' if sweep['speedup'] >= 1.9 else 'misses'} |")
         lines.append(f"| sweep: each run's slowdown side by side; start-up and tail | "
-                     f"{sweep['side_by_side_slowdown']:.3g}x; {sweep['startup_and_tail_s']:.1f} s | | | |")
+                     f"{sweep['side_by_side_slowdown']:.3g}x; {sweep['startup_and_tail_s']:.1f} s | | | | | |")
     text = path.read_text()
     i, j = text.index(START) + len(START), text.index(END)
     path.write_text(text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:])
@@ -216,10 +234,10 @@ def long_run(rep: int) -> None:
     t0 = time.perf_counter()
     res = Simulation(spans).run()
     row("1 vehicle, 10 spans, 40 km/h: first run in this process", time.perf_counter() - t0, "s")
-    t_sp, res = whole_run(spans, 1, warm_up=False)
+    t_sp, c_sp, res = whole_run(spans, 1, warm_up=False)
     T = res.summary["simulated_time_s"]
     row("1 vehicle, 10 spans, 40 km/h, cached: wall / simulated time", t_sp, "s", "<= 0.25", t_sp / T,
-        t_sp / T <= 0.25)
+        t_sp / T <= 0.25, c_sp, c_sp / T, c_sp / T <= 0.25)
     code = ("from maglev_ctrl.config.params import models_dir\n"
             "from maglev_ctrl.config.scenario import load_scenario\n"
             "from maglev_ctrl.simulation.simulate import Simulation\n"
