@@ -92,8 +92,9 @@ SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
                                 "names such as 'bogie1.sensor1.gap'"),
     "output.girder_points": ("list", "", "points of every span where girder responses are recorded, as "
                              "fractions of the span length"),
-    "output.record_every": ("int", "positive", "keep every n-th time step in the histories (summaries always "
-                            "use every step)"),
+    "output.record_every": ("int", "positive", "keep every n-th time step in the histories (the extremes "
+                            "behind the summaries use every step; the comfort indices and the filtered "
+                            "design-code checks use the kept steps)"),
 }
 
 _SECTIONS = ("layout", "irregularity", "rail_step", "output")
