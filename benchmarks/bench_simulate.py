@@ -24,7 +24,8 @@ Cases (3D vehicle, the parameter files' values):
 ``--quick`` runs each timed case once and leaves out the baseline with irregularity, the
 10-span cases and the empty-cache run.  The sweep target is in ``bench_sweep.py``.
 ``--readme README.md [--sweep-json FILE]`` rewrites the README's Performance table from
-this run (and a ``bench_sweep.py --json`` file).
+this run (and a ``bench_sweep.py --json`` file); with ``--from-json FILE`` from the rows
+an earlier ``--json FILE`` run wrote, without measuring.
 """
 
 from __future__ import annotations
@@ -132,7 +133,13 @@ def main() -> int:
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     ap.add_argument("--readme", metavar="FILE", help="regenerate the Performance table in this README")
     ap.add_argument("--sweep-json", metavar="FILE", help="bench_sweep.py --json output to add to the table")
+    ap.add_argument("--from-json", metavar="FILE", help="no measurement: the rows of an earlier --json run")
     a = ap.parse_args()
+    if a.from_json:
+        doc = json.loads(Path(a.from_json).read_text())
+        ROWS.extend(doc["rows"])
+        finish(a, doc["load_start"], doc["load_end"])
+        return 0
     rep = 1 if a.quick else a.repeat
     load0 = os.getloadavg()[0]
     print(f"machine: {os.cpu_count()} cores, load average {load0:.2f} at the start")
@@ -192,12 +199,17 @@ def main() -> int:
         row("base case, first run, fresh process, empty code cache (CPU: with the C compiler)", first["wall_s"],
             "s", "<= 10 s", None, first["wall_s"] <= 10.0, first["cpu_s"], None, first["cpu_s"] <= 10.0)
         long_run(rep)
+    finish(a, load0, os.getloadavg()[0])
+    return 0
+
+
+def finish(a, load0: float, load1: float) -> None:
+    """Write the JSON rows and the README table asked for."""
     if a.json:
-        Path(a.json).write_text(json.dumps(ROWS, indent=1))
+        Path(a.json).write_text(json.dumps({"load_start": load0, "load_end": load1, "rows": ROWS}, indent=1))
     if a.readme:
         sweep = json.loads(Path(a.sweep_json).read_text()) if a.sweep_json else None
-        write_readme(Path(a.readme), load0, os.getloadavg()[0], sweep)
-    return 0
+        write_readme(Path(a.readme), load0, load1, sweep)
 
 
 START, END = "<!-- performance-table:start -->", "<!-- performance-table:end -->"
