@@ -47,8 +47,8 @@ def main() -> int:
         t0 = time.perf_counter()
         rows_s = sweep.run_sweep(spec, Path(tmp) / "ser", workers=1)
         t_ser = time.perf_counter() - t0
-    # the workers run with one BLAS thread, the single process with the default: the tables
-    # agree to rounding (summation order), so compare numbers with a relative tolerance
+    # every run keeps BLAS on one thread (simulation.blas) in the workers and in one process
+    # alike; compare numbers with a relative tolerance all the same (summation order)
     worst = 0.0
     for rp, rs in zip(rows_p, rows_s):
         for k, v in rp.items():
@@ -56,8 +56,12 @@ def main() -> int:
                 if k in ("status", "reason") and v != rs[k]:
                     worst = float("inf")
                 continue
-            x, y = float(v), float(rs[k])
-            if x != y:
+            try:
+                x, y = float(v), float(rs[k])
+            except (TypeError, ValueError):  # text columns (check verdicts, names, sources)
+                worst = worst if v == rs[k] else float("inf")
+                continue
+            if x != y and not (x != x and y != y):  # NaN in both tables agrees
                 worst = max(worst, abs(x - y) / max(abs(x), abs(y)))
     n = len(spec.runs())
     load = os.getloadavg()[0]
