@@ -19,7 +19,12 @@ Cases (3D vehicle, the parameter files' values):
   <= 1 s);
 * one vehicle over 10 spans at 40 km/h: wall time against simulated time (target
   <= 0.25), cached code;
-* peak RSS of a fresh process running 10 vehicles over 10 spans (target <= 1 GB).
+* peak RSS of a fresh process running 10 vehicles over 10 spans (target <= 1 GB);
+* the base case with the nonlinear magnet (``scenario.magnet_model``, target <= 2x the
+  linear one) and with a 0.2 ms loop delay on every loop (the delay line), each against
+  the linear undelayed base case measured with it (:func:`magnet_and_delay`);
+* with ``--cvodes``: a short span crossing (10 m + 25 m + 5 m) by the CVODES reference
+  path against the compiled fast path (several minutes).
 
 ``--quick`` runs each timed case once and leaves out the baseline with irregularity, the
 10-span cases and the empty-cache run.  The sweep target is in ``bench_sweep.py``.
@@ -133,6 +138,7 @@ def main() -> int:
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     ap.add_argument("--readme", metavar="FILE", help="regenerate the Performance table in this README")
     ap.add_argument("--sweep-json", metavar="FILE", help="bench_sweep.py --json output to add to the table")
+    ap.add_argument("--cvodes", action="store_true", help="also time the CVODES reference path (minutes)")
     ap.add_argument("--from-json", metavar="FILE", help="no measurement: the rows of an earlier --json run")
     a = ap.parse_args()
     if a.from_json:
@@ -199,6 +205,13 @@ def main() -> int:
         row("base case, first run, fresh process, empty code cache (CPU: with the C compiler)", first["wall_s"],
             "s", "<= 10 s", None, first["wall_s"] <= 10.0, first["cpu_s"], None, first["cpu_s"] <= 10.0)
         long_run(rep)
+    magnet_and_delay(rep)
+    if a.cvodes:
+        short = load_scenario(overrides={"scenario.layout.run_in_m": 10.0, "scenario.layout.run_out_m": 5.0})
+        t_s, c_s, _ = whole_run(short, rep)
+        t_cv, c_cv, _ = whole_run(short.replace(integrator="cvodes"), 1, warm_up=False)
+        row("span crossing (40 m), CVODES reference (rtol 1e-8) / compiled fast path", t_cv, "s", "", t_cv / t_s,
+            None, c_cv, c_cv / c_s)
     finish(a, load0, os.getloadavg()[0])
     return 0
 
@@ -237,6 +250,31 @@ def write_readme(path: Path, load0: float, load1: float, sweep: dict | None) -> 
     text = path.read_text()
     i, j = text.index(START) + len(START), text.index(END)
     path.write_text(text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:])
+
+
+def magnet_and_delay(rep: int) -> None:
+    """The nonlinear magnet and the loop delay line against the linear base case (cached runs)."""
+    from maglev_ctrl.config.params import default_params
+
+    base = load_scenario()
+    nonlinear = load_scenario(overrides={"scenario.magnet_model": "nonlinear"})
+    delayed = default_params().with_overrides({"controller.loop_delay_s": 0.2e-3})
+    times = {}
+    for key, sc, p in (("lin", base, None), ("nl", nonlinear, None), ("del", base, delayed),
+                       ("nld", nonlinear, delayed)):
+        Simulation(sc, p).run()  # build and compile once
+        walls, cpus = [], []
+        for _ in range(rep):
+            t0, c0 = time.perf_counter(), time.process_time()
+            Simulation(sc, p).run()
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+        times[key] = (statistics.median(walls), statistics.median(cpus))
+    (wl, cl), (wn, cn), (wd, cd), (wnd, cnd) = (times[k] for k in ("lin", "nl", "del", "nld"))
+    row("base case, nonlinear magnet / linear", wn, "s", "<= 2x", wn / wl, wn / wl <= 2, cn, cn / cl, cn / cl <= 2)
+    row("base case, linear, 0.2 ms delay line on all loops / undelayed", wd, "s", "", wd / wl, None, cd, cd / cl)
+    row("  nonlinear + delay line / nonlinear (the delay line's own cost)", wnd, "s", "", wnd / wn, None, cnd,
+        cnd / cn)
 
 
 def long_run(rep: int) -> None:
