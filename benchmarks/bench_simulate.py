@@ -23,8 +23,9 @@ Cases (3D vehicle, the parameter files' values):
 * the base case with the nonlinear magnet (``scenario.magnet_model``, target <= 2x the
   linear one) and with a 0.2 ms loop delay on every loop (the delay line), each against
   the linear undelayed base case measured with it (:func:`magnet_and_delay`);
-* with ``--cvodes``: a short span crossing (10 m + 25 m + 5 m) by the CVODES reference
-  path against the compiled fast path (several minutes).
+* with ``--cvodes``: the base case by the CVODES reference path (rtol 1e-6), its first
+  run in the process (which builds the symbolic Jacobian) and a second one, against the
+  compiled fast path.
 
 ``--quick`` runs each timed case once and leaves out the baseline with irregularity, the
 10-span cases and the empty-cache run.  The sweep target is in ``bench_sweep.py``.
@@ -207,11 +208,11 @@ def main() -> int:
         long_run(rep)
     magnet_and_delay(rep)
     if a.cvodes:
-        short = load_scenario(overrides={"scenario.layout.run_in_m": 10.0, "scenario.layout.run_out_m": 5.0})
-        t_s, c_s, _ = whole_run(short, rep)
-        t_cv, c_cv, _ = whole_run(short.replace(integrator="cvodes"), 1, warm_up=False)
-        row("span crossing (40 m), CVODES reference (rtol 1e-8) / compiled fast path", t_cv, "s", "", t_cv / t_s,
-            None, c_cv, c_cv / c_s)
+        cv = base.replace(integrator="cvodes", cvodes_rtol=1e-6)
+        for label in ("first run (builds the symbolic Jacobian)", "second run"):
+            t_cv, c_cv, _ = whole_run(cv, 1, warm_up=False)
+            row(f"base case, CVODES reference (rtol 1e-6), {label} / compiled", t_cv, "s", "", t_cv / t_norm, None,
+                c_cv, c_cv / c_norm)
     finish(a, load0, os.getloadavg()[0])
     return 0
 
