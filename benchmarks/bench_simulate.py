@@ -263,7 +263,11 @@ def magnet_and_delay(rep: int) -> None:
     times = {}
     for key, sc, p in (("lin", base, None), ("nl", nonlinear, None), ("del", base, delayed),
                        ("nld", nonlinear, delayed)):
-        Simulation(sc, p).run()  # build and compile once
+        try:
+            Simulation(sc, p).run()  # build and compile once
+        except RuntimeError as exc:  # a kernel that cannot be built: say so, keep the other rows
+            print(f"magnet and delay case {key!r} could not run: {str(exc).splitlines()[-1][:160]}", flush=True)
+            return
         walls, cpus = [], []
         for _ in range(rep):
             t0, c0 = time.perf_counter(), time.process_time()
