@@ -1,112 +1,311 @@
-"""Speed of the coupled time simulation, as ratios against baselines measured in the same
-run on the same machine.
+"""Speed of the coupled time simulation against the targets of the speed issue, every
+ratio against a baseline measured in the same run on the same machine.
 
-    python benchmarks/bench_simulate.py [--quick]
+    python benchmarks/bench_simulate.py [--quick] [--repeat N] [--json FILE]
 
-Cases (3D vehicle, Table 1-5 parameters):
+Cases (3D vehicle, the parameter files' values):
 
-1. the paper's base case (300 km/h, one vehicle, 300 m of track with one 25 m span,
-   7200 steps of 0.5 ms): compiled fast path, first run (includes building and compiling
-   when the code is not in the cache) and cached runs;
-2. the same steps through CasADi's virtual machine (no compiled code): ratio VM / compiled;
-3. the base case by the CVODES reference path (spline inputs, restarts at the support
-   crossings, rtol 1e-6): the first run in the process (which builds the symbolic
-   Jacobian) and a second one, against the compiled fast path: ratio CVODES / fast;
-4. ten vehicles (d_v = 12.1 m) at 230 km/h over one 25 m span: wall time against the
-   simulated time (real-time factor, target > 1) and peak memory of the result;
-5. the base case with the nonlinear magnet (scenario.magnet_model, target <= 2x the linear
-   one) and with a 0.2 ms loop delay on every loop (the delay line), each against the
-   linear undelayed base case measured in the same function (:func:`magnet_and_delay`).
+* base case (300 km/h, one vehicle, 300 m of track with one 25 m span, 30 girder modes,
+  7200 steps of 0.5 ms), smooth track and normal irregularity: the whole
+  ``Simulation(scenario).run()`` (set-up included, compiled code cached) against the
+  solve_ivp RK45 baseline of ``baseline_numpy.py`` (target >= 100x), with the baseline's
+  agreement check (peak midspan deflection and gap deviation within 1 %);
+* its time split (set-up, irregularity inputs, ground phase, compiled kernel, girder free
+  vibration, recording, result assembly) from a profile of the normal case;
+* ten vehicles (d_v = 12.1 m, 230 km/h, one 25 m span, ``train_sec53.toml``) against real
+  time (target >= 3x);
+* the first run in a fresh process with an empty code cache (target <= 10 s) and the
+  build of the coupled model in a fresh process with the code in the cache (target
+  <= 1 s);
+* one vehicle over 10 spans at 40 km/h: wall time against simulated time (target
+  <= 0.25), cached code;
+* peak RSS of a fresh process running 10 vehicles over 10 spans (target <= 1 GB);
+* the base case with the nonlinear magnet (``scenario.magnet_model``, target <= 2x the
+  linear one) and with a 0.2 ms loop delay on every loop (the delay line), each against
+  the linear undelayed base case measured with it (:func:`magnet_and_delay`);
+* with ``--cvodes``: the base case by the CVODES reference path (rtol 1e-6), its first
+  run in the process (which builds the symbolic Jacobian) and a second one, against the
+  compiled fast path.
+
+``--quick`` runs each timed case once and leaves out the baseline with irregularity, the
+10-span cases and the empty-cache run.  The sweep target is in ``bench_sweep.py``.
+``--readme README.md [--sweep-json FILE]`` rewrites the README's Performance table from
+this run (and a ``bench_sweep.py --json`` file); with ``--from-json FILE`` from the rows
+an earlier ``--json FILE`` run wrote, without measuring.
 """
 
 from __future__ import annotations
 
 import argparse
-import resource
-import statistics
+import cProfile
+import json
 import os
+import pstats
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
-from maglev_ctrl.config.params import default_params
-from maglev_ctrl.config.scenario import load_scenario
-from maglev_ctrl.simulation.simulate import Simulation
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from baseline_numpy import compare  # noqa: E402
+
+from maglev_ctrl.config.params import models_dir  # noqa: E402
+from maglev_ctrl.config.scenario import load_scenario  # noqa: E402
+from maglev_ctrl.simulation.simulate import Simulation  # noqa: E402
+
+ROWS: list[dict] = []
 
 
-def timed(sim_factory, repeat: int) -> tuple[float, object]:
-    times, res = [], None
+def row(case: str, value: float, unit: str, target: str = "", ratio: float | None = None, ok: bool | None = None,
+        cpu: float | None = None, cpu_ratio: float | None = None, cpu_ok: bool | None = None):
+    """One line of the table: the wall-time value, ratio and verdict, and the same from the
+    CPU time of this process where it is measured (on a machine shared with other work
+    the CPU time of a single-threaded run is the better estimate of its quiet wall time)."""
+    ROWS.append({"case": case, "value": value, "unit": unit, "target": target, "ratio": ratio, "ok": ok,
+                 "cpu": cpu, "cpu_ratio": cpu_ratio, "cpu_ok": cpu_ok})
+    f = lambda v, w: "" if v is None else f"{v:{w}.3f}"  # noqa: E731
+    verdict = lambda v: "" if v is None else ("meets" if v else "MISSES")  # noqa: E731
+    print(f"{case:<66} {value:9.3f} {unit:<3} {f(cpu, 9):>9} {f(ratio, 9):>9} {f(cpu_ratio, 9):>9}  {target:<16} "
+          f"{verdict(ok)} {verdict(cpu_ok)}", flush=True)
+
+
+def whole_run(sc, repeat: int, warm_up: bool = True) -> tuple[float, float, object]:
+    """Median wall and CPU time of ``Simulation(sc).run()`` (set-up included), after one
+    warm-up run (code compiled or loaded, profile grids built) unless ``warm_up`` is False."""
+    if warm_up:
+        Simulation(sc).run()
+    walls, cpus, res = [], [], None
     for _ in range(repeat):
-        sim = sim_factory()
-        t0 = time.perf_counter()
-        res = sim.run()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), res
+        t0, c0 = time.perf_counter(), time.process_time()
+        res = Simulation(sc).run()
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+    return statistics.median(walls), statistics.median(cpus), res
+
+
+def child(code: str, env: dict | None = None) -> dict:
+    """Run Python ``code`` in a fresh process; it prints one JSON line, which is returned
+    with the child's peak RSS (MB)."""
+    wrapped = code + "\nimport resource, json as _j\nprint(_j.dumps({**OUT, 'rss_mb': " \
+                     "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
+    out = subprocess.run([sys.executable, "-c", wrapped], capture_output=True, text=True,
+                         env={**os.environ, **(env or {})}, check=False)
+    if out.returncode:
+        raise RuntimeError(f"child failed: {out.stderr.strip().splitlines()[-1:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+SPLIT = {  # profile entries (file, function) -> part of the run
+    ("simulate.py", "__init__"): "set-up (checks, layout, profile, inputs object)",
+    ("inputs.py", "__call__"): "irregularity inputs",
+    ("ground_map.py", "run"): "ground phase (RK4 map on rigid ground)",
+    ("kernel.py", "run"): "ground phase (RK4 map on rigid ground)",
+    ("~", "<method 'call' of 'casadi._casadi.Function' objects>"): "compiled kernel",
+    ("~", "<built-in method casadi._casadi.Function_call>"): "compiled kernel",
+    ("run_loop.py", "girder_free"): "girder free vibration (closed form)",
+    ("assemble.py", "store_vehicle"): "recording (extremes, stored samples)",
+    ("assemble.py", "store_girder"): "recording (extremes, stored samples)",
+    ("assemble.py", "assemble_result"): "result assembly (quasi-static reference, summaries, checks)",
+}
+
+
+def time_split(sc, n: int = 5) -> dict[str, float]:
+    """CPU milliseconds per run of each part (cumulative profile times, measured with the
+    process's CPU clock so that other work on the machine does not enter; the profiler's
+    own overhead is in them)."""
+    Simulation(sc).run()
+    pr = cProfile.Profile(time.process_time)
+    for _ in range(n):
+        pr.enable()
+        Simulation(sc).run()
+        pr.disable()
+    parts: dict[str, float] = {}
+    for (f, _, fn), (_, _, _, ct, _) in pstats.Stats(pr).stats.items():
+        for (fe, name), part in SPLIT.items():
+            if fn == name and (fe == "~" or f.endswith(fe)) and (fe != "simulate.py" or "simulation" in f):
+                parts[part] = parts.get(part, 0.0) + ct / n * 1e3
+    return parts
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="fewer repetitions, no CVODES case")
+    ap.add_argument("--quick", action="store_true", help="one repetition; no irregular baseline, 10-span or "
+                                                         "empty-cache cases")
+    ap.add_argument("--repeat", type=int, default=5, help="repetitions of each timed run (median)")
+    ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
+    ap.add_argument("--readme", metavar="FILE", help="regenerate the Performance table in this README")
+    ap.add_argument("--sweep-json", metavar="FILE", help="bench_sweep.py --json output to add to the table")
+    ap.add_argument("--cvodes", action="store_true", help="also time the CVODES reference path (minutes)")
+    ap.add_argument("--from-json", metavar="FILE", help="no measurement: the rows of an earlier --json run")
     a = ap.parse_args()
-    rep = 1 if a.quick else 3
+    if a.from_json:
+        doc = json.loads(Path(a.from_json).read_text())
+        ROWS.extend(doc["rows"])
+        finish(a, doc["load_start"], doc["load_end"])
+        return 0
+    rep = 1 if a.quick else a.repeat
+    load0 = os.getloadavg()[0]
+    print(f"machine: {os.cpu_count()} cores, load average {load0:.2f} at the start")
+    print(f"{'case':<66} {'wall':>9} {'':<3} {'CPU':>9} {'ratio':>9} {'CPU ratio':>9}  {'target':<16} wall CPU")
+
     base = load_scenario()
-    print(f"{'case':<52} {'wall s':>9} {'ratio':>9}")
+    grades = ("none",) if a.quick else ("none", "normal")
+    for grade in grades:
+        sc = base.replace(grade=grade)
+        t_tool, c_tool, res = whole_run(sc, rep)
+        c = compare(sc)
+        label = "smooth track" if grade == "none" else "normal irregularity"
+        row(f"base case, {label}: solve_ivp RK45 baseline", c["wall_s"], "s", cpu=c["cpu_s"])
+        rel = max(c["rel_deflection"], c["rel_gap"])
+        row("  baseline peak deflection / gap vs toolbox, relative", rel, "-", "< 0.01", None, rel < 0.01)
+        r_w, r_c = c["wall_s"] / t_tool, c["cpu_s"] / c_tool
+        row(f"base case, {label}: Simulation(...).run(), cached", t_tool, "s", ">= 100x baseline", r_w, r_w >= 100,
+            c_tool, r_c, r_c >= 100)
+    if a.quick:
+        t_tool, c_tool, _ = whole_run(base, rep)
+        row("base case, normal irregularity: Simulation(...).run(), cached", t_tool, "s", cpu=c_tool)
+    t_norm, c_norm = t_tool, c_tool
+    parts = time_split(base, 1 if a.quick else 5)
+    for part, ms in parts.items():
+        row(f"  split (CPU): {part}", ms, "ms")
 
-    with tempfile.TemporaryDirectory() as empty:  # an empty code cache: build and compile from scratch
-        old = os.environ.get("MAGLEV_CTRL_CACHE")
-        os.environ["MAGLEV_CTRL_CACHE"] = empty
-        t0 = time.perf_counter()
-        first = Simulation(base).run()
-        t_first = time.perf_counter() - t0
-        if old is None:
-            del os.environ["MAGLEV_CTRL_CACHE"]
-        else:
-            os.environ["MAGLEV_CTRL_CACHE"] = old
-    t_fast, res = timed(lambda: Simulation(base), rep)
-    print(f"{'base case, first run (build + compile, empty cache)':<52} {t_first:9.3f}")
-    print(f"{'base case, compiled, cached (median)':<52} {t_fast:9.3f} {1.0:9.2f}")
-    print(f"{'  simulated time / wall time':<52} {'':9} {res.summary['simulated_time_s'] / t_fast:9.1f}")
-    t_vm, _ = timed(lambda: Simulation(base, compiled=False), 1)
-    print(f"{'base case, CasADi virtual machine':<52} {t_vm:9.3f} {t_vm / t_fast:9.2f}")
-
-    if not a.quick:
-        cv = base.replace(integrator="cvodes", cvodes_rtol=1e-6)
-        t_cv1, _ = timed(lambda: Simulation(cv), 1)
-        t_cv, _ = timed(lambda: Simulation(cv), 1)
-        print(f"{'base case, CVODES reference (rtol 1e-6), first run':<52} {t_cv1:9.3f} {t_cv1 / t_fast:9.2f}")
-        print(f"{'base case, CVODES reference (rtol 1e-6), second run':<52} {t_cv:9.3f} {t_cv / t_fast:9.2f}")
-
-    train = load_scenario(overrides={"scenario.n_vehicles": 10, "scenario.speed_kmh": 230.0,
-                                     "scenario.layout.run_in_m": 50.0, "scenario.layout.run_out_m": 25.0,
-                                     "scenario.output.vehicle_channels": ["cabin"]})
-    Simulation(train).run()  # build and compile once
-    t_tr, r = timed(lambda: Simulation(train), rep)
+    train = load_scenario(models_dir() / "train_sec53.toml", overrides={"scenario.speed_kmh": 230.0})
+    t_tr, c_tr, r = whole_run(train, rep)
     T = r.summary["simulated_time_s"]
-    print(f"{'10 vehicles, 230 km/h, one 25 m span (cached)':<52} {t_tr:9.3f}")
-    print(f"{'  simulated time / wall time (target > 1)':<52} {'':9} {T / t_tr:9.2f}")
-    nbytes = sum(v.nbytes for v in r.channels.values())
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"{'  result size MB / peak RSS MB of this process':<52} {nbytes / 2**20:9.1f} {rss:9.0f}")
-    del first
+    row("10 vehicles, 230 km/h, one 25 m span, cached: simulated / wall", t_tr, "s", ">= 3x real time", T / t_tr,
+        T / t_tr >= 3, c_tr, T / c_tr, T / c_tr >= 3)
+
+    build = child("import time\nfrom maglev_ctrl.simulation.simulate import Simulation\n"
+                  "t0, c0 = time.perf_counter(), time.process_time(); sim = Simulation()\n"
+                  "t1, c1 = time.perf_counter(), time.process_time(); cm = sim.coupled_model(); cm.chunk(128)\n"
+                  "OUT = {'setup_s': t1 - t0, 'build_s': time.perf_counter() - t1, "
+                  "'cpu_s': time.process_time() - c0}")
+    total = build["setup_s"] + build["build_s"]
+    row("base case, fresh process, cached code: set-up + build", total, "s", "<= 1 s", None, total <= 1.0,
+        build["cpu_s"], None, build["cpu_s"] <= 1.0)
+    row("  of which the coupled model's build and code load", build["build_s"], "s")
+    if not a.quick:
+        sim = Simulation(base, compiled=False)
+        t0, c0 = time.perf_counter(), time.process_time()
+        sim.run()
+        t_vm, c_vm = time.perf_counter() - t0, time.process_time() - c0
+        row("base case through CasADi's virtual machine (no compiled code) / compiled", t_vm, "s", "", t_vm / t_norm,
+            None, c_vm, c_vm / c_norm)
+    if not a.quick:
+        with tempfile.TemporaryDirectory() as empty:
+            first = child("import time, resource; t0 = time.perf_counter()\n"
+                          "from maglev_ctrl.simulation.simulate import Simulation\n"
+                          "Simulation().run(); OUT = {'wall_s': time.perf_counter() - t0, 'cpu_s': sum("
+                          "getattr(resource.getrusage(w), f) for w in (resource.RUSAGE_SELF, "
+                          "resource.RUSAGE_CHILDREN) for f in ('ru_utime', 'ru_stime'))}",
+                          {"MAGLEV_CTRL_CACHE": empty})
+        row("base case, first run, fresh process, empty code cache (CPU: with the C compiler)", first["wall_s"],
+            "s", "<= 10 s", None, first["wall_s"] <= 10.0, first["cpu_s"], None, first["cpu_s"] <= 10.0)
+        long_run(rep)
     magnet_and_delay(rep)
+    if a.cvodes:
+        cv = base.replace(integrator="cvodes", cvodes_rtol=1e-6)
+        for label in ("first run (builds the symbolic Jacobian)", "second run"):
+            t_cv, c_cv, _ = whole_run(cv, 1, warm_up=False)
+            row(f"base case, CVODES reference (rtol 1e-6), {label} / compiled", t_cv, "s", "", t_cv / t_norm, None,
+                c_cv, c_cv / c_norm)
+    finish(a, load0, os.getloadavg()[0])
     return 0
 
 
+def finish(a, load0: float, load1: float) -> None:
+    """Write the JSON rows and the README table asked for."""
+    if a.json:
+        Path(a.json).write_text(json.dumps({"load_start": load0, "load_end": load1, "rows": ROWS}, indent=1))
+    if a.readme:
+        sweep = json.loads(Path(a.sweep_json).read_text()) if a.sweep_json else None
+        write_readme(Path(a.readme), load0, load1, sweep)
+
+
+START, END = "<!-- performance-table:start -->", "<!-- performance-table:end -->"
+
+
+def write_readme(path: Path, load0: float, load1: float, sweep: dict | None) -> None:
+    """Replace the block between the performance-table markers with this run's rows."""
+    quiet = "quiet" if max(load0, load1) < 1.5 else "shared with other work"
+    lines = [f"Measured by `benchmarks/bench_simulate.py`{' and `benchmarks/bench_sweep.py`' if sweep else ''} on the "
+             f"{os.cpu_count()}-core development machine, {quiet} (load average {load0:.1f} at the start, "
+             f"{load1:.1f} at the end); every ratio against a baseline timed in the same run.", "",
+             "| case | wall | CPU | ratio (wall) | ratio (CPU) | target | wall, CPU |", "|---|---|---|---|---|---|---|"]
+    g = lambda v, unit="": "" if v is None else f"{v:.3g}{unit}"  # noqa: E731
+    verdict = lambda v: "" if v is None else ("meets" if v else "misses")  # noqa: E731
+    for r in ROWS:
+        verdicts = ", ".join(x for x in (verdict(r["ok"]), verdict(r["cpu_ok"])) if x)
+        lines.append(f"| {r['case'].strip()} | {r['value']:.4g} {r['unit']} | {g(r['cpu'], ' s')} | {g(r['ratio'])} | "
+                     f"{g(r['cpu_ratio'])} | {r['target']} | {verdicts} |")
+    if sweep:
+        lines.append(f"| sweep of {sweep['runs']} runs (Sec. 5.3 train, 3D), {sweep['workers']} workers against one "
+                     f"process (load average {sweep['load_average_end']:.1f} at its end) | {sweep['parallel_s']:.1f} s against {sweep['serial_s']:.1f} s | | "
+                     f"{sweep['speedup']:.3g} | | >= 1.9x | {'meets' if sweep['speedup'] >= 1.9 else 'misses'} |")
+        lines.append(f"| sweep: each run's slowdown side by side; start-up and tail | "
+                     f"{sweep['side_by_side_slowdown']:.3g}x; {sweep['startup_and_tail_s']:.1f} s | | | | | |")
+    text = path.read_text()
+    i, j = text.index(START) + len(START), text.index(END)
+    path.write_text(text[:i] + "\n" + "\n".join(lines) + "\n" + text[j:])
+
+
 def magnet_and_delay(rep: int) -> None:
-    """Case 5: nonlinear magnet and loop delay line against the linear base case (cached runs)."""
+    """The nonlinear magnet and the loop delay line against the linear base case (cached runs)."""
+    from maglev_ctrl.config.params import default_params
+
     base = load_scenario()
     nonlinear = load_scenario(overrides={"scenario.magnet_model": "nonlinear"})
     delayed = default_params().with_overrides({"controller.loop_delay_s": 0.2e-3})
-    for sc, p in ((base, None), (nonlinear, None), (base, delayed), (nonlinear, delayed)):
-        Simulation(sc, p).run()  # build and compile once
-    t_lin, _ = timed(lambda: Simulation(base), rep)
-    t_nl, _ = timed(lambda: Simulation(nonlinear), rep)
-    t_del, _ = timed(lambda: Simulation(base, delayed), rep)
-    t_nld, _ = timed(lambda: Simulation(nonlinear, delayed), rep)
-    print(f"{'base case, linear magnet (cached)':<52} {t_lin:9.3f} {1.0:9.2f}")
-    print(f"{'base case, nonlinear magnet (target <= 2x)':<52} {t_nl:9.3f} {t_nl / t_lin:9.2f}")
-    print(f"{'base case, linear, 0.2 ms delay line on all loops':<52} {t_del:9.3f} {t_del / t_lin:9.2f}")
-    print(f"{'  nonlinear + delay line / nonlinear (its own cost)':<52} {t_nld:9.3f} {t_nld / t_nl:9.2f}")
+    times = {}
+    for key, sc, p in (("lin", base, None), ("nl", nonlinear, None), ("del", base, delayed),
+                       ("nld", nonlinear, delayed)):
+        try:
+            Simulation(sc, p).run()  # build and compile once
+        except RuntimeError as exc:  # a kernel that cannot be built: say so, keep the other rows
+            print(f"magnet and delay case {key!r} could not run: {str(exc).splitlines()[-1][:160]}", flush=True)
+            return
+        walls, cpus = [], []
+        for _ in range(rep):
+            t0, c0 = time.perf_counter(), time.process_time()
+            Simulation(sc, p).run()
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+        times[key] = (statistics.median(walls), statistics.median(cpus))
+    (wl, cl), (wn, cn), (wd, cd), (wnd, cnd) = (times[k] for k in ("lin", "nl", "del", "nld"))
+    row("base case, nonlinear magnet / linear", wn, "s", "<= 2x", wn / wl, wn / wl <= 2, cn, cn / cl, cn / cl <= 2)
+    row("base case, linear, 0.2 ms delay line on all loops / undelayed", wd, "s", "", wd / wl, None, cd, cd / cl)
+    row("  nonlinear + delay line / nonlinear (the delay line's own cost)", wnd, "s", "", wnd / wn, None, cnd,
+        cnd / cn)
+
+
+def long_run(rep: int) -> None:
+    """The 10-span cases: one vehicle at 40 km/h (cached) and the peak RSS of 10 vehicles."""
+    spans = load_scenario(overrides={"scenario.layout.n_spans": 10, "scenario.speed_kmh": 40.0,
+                                     "scenario.layout.run_in_m": 10.0, "scenario.layout.run_out_m": 10.0})
+    t0 = time.perf_counter()
+    res = Simulation(spans).run()
+    row("1 vehicle, 10 spans, 40 km/h: first run in this process", time.perf_counter() - t0, "s")
+    t_sp, c_sp, res = whole_run(spans, 1, warm_up=False)
+    T = res.summary["simulated_time_s"]
+    row("1 vehicle, 10 spans, 40 km/h, cached: wall / simulated time", t_sp, "s", "<= 0.25", t_sp / T,
+        t_sp / T <= 0.25, c_sp, c_sp / T, c_sp / T <= 0.25)
+    code = ("from maglev_ctrl.config.params import models_dir\n"
+            "from maglev_ctrl.config.scenario import load_scenario\n"
+            "from maglev_ctrl.simulation.simulate import Simulation\n"
+            "sc = load_scenario(models_dir() / 'train_sec53.toml', overrides={'scenario.speed_kmh': 230.0, "
+            "'scenario.layout.n_spans': 10})\n"
+            "r = Simulation(sc).run(); OUT = {'simulated_s': r.summary['simulated_time_s'], "
+            "'result_mb': sum(v.nbytes for v in r.channels.values()) / 2**20}")
+    t0 = time.perf_counter()
+    rss = child(code)
+    row("10 vehicles, 10 spans, 230 km/h: wall time of the fresh process", time.perf_counter() - t0, "s")
+    row("10 vehicles, 10 spans: stored channels", rss["result_mb"], "MB")
+    row("10 vehicles, 10 spans: peak RSS of the process", rss["rss_mb"], "MB", "<= 1024 MB", None,
+        rss["rss_mb"] <= 1024)
 
 
 if __name__ == "__main__":

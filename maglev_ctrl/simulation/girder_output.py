@@ -119,3 +119,4 @@ class GirderOutputs:
                     # an explicit row sum: each sample independent of how many are computed
                     out[base + name][on] = (qs * self.modes.recovery_rows(s, [xi], qn)[1][0][win.index]).sum(axis=1)
         return out
+
