@@ -51,7 +51,8 @@ def test_bisection_brackets_a_known_threshold(monkeypatch):
 
 def test_outcome_of_runs():
     """A contact-free linear run is 'ok'; a gap beyond 2 z_o is 'contact' for the linear model
-    (not physically valid); a non-finite gap is 'diverged'."""
+    (not physically valid); a non-finite gap, or a nonlinear gap beyond the contact springs'
+    range (ls.gap_bounds), is 'diverged'."""
     sc = load_scenario(overrides={"scenario.model": "2d", "scenario.layout.rigid_track": True,
                                   "scenario.layout.run_in_m": 25.0, "scenario.layout.run_out_m": 10.0})
     res = Simulation(sc).run()
@@ -61,6 +62,14 @@ def test_outcome_of_runs():
     nan = SimpleNamespace(summary={"gap_min_m": float("nan"), "gap_max_m": 0.01, "magnet_model": "nonlinear",
                                    "contact_events": 3}, channels=[])
     assert ls.outcome(nan) == "diverged"
+    # a finite gap deeper than z_o into a contact spring is a blown-up integration too
+    prm = {"vehicle.magnet.nominal_gap": 0.008, "vehicle.limits.skid_gap": 0.016, "vehicle.limits.contact": True}
+    assert ls.gap_bounds(prm) == (-0.008, 0.024)
+    for gmin, gmax, expected in ((-0.0049, 0.0189, "contact"), (-0.0081, 0.0189, "diverged"),
+                                 (0.001, 0.0241, "diverged"), (-2e126, 0.01, "diverged")):
+        r = SimpleNamespace(summary={"gap_min_m": gmin, "gap_max_m": gmax, "magnet_model": "nonlinear",
+                                     "contact_events": 3}, channels=[], params=prm)
+        assert ls.outcome(r) == expected, (gmin, gmax)
 
 
 def test_scaled_profile_scales_every_channel_and_derivative():

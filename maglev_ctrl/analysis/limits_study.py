@@ -36,8 +36,8 @@ from ..simulation.simulate import Simulation
 
 __all__ = ["Table", "ScaledProfile", "NO_VOLTAGE_LIMIT", "NO_LIMITS", "STUDY_CHANNELS", "run_case",
            "compare_models", "ModelComparison", "amplitude_scaling", "train_study", "train_scenario",
-           "step_scenario", "StepBisection", "step_limit", "has_contact", "outcome", "REDESIGNED_CONTROLLER",
-           "controller_params"]
+           "step_scenario", "StepBisection", "step_limit", "has_contact", "outcome", "gap_bounds",
+           "REDESIGNED_CONTROLLER", "controller_params"]
 
 NO_VOLTAGE_LIMIT = {"vehicle.limits.voltage_max": math.inf}
 NO_LIMITS = {"vehicle.limits.voltage_max": math.inf, "vehicle.limits.current_max": math.inf,
@@ -143,16 +143,31 @@ def run_case(sc: Scenario, p: Params, magnet: str, scenario_sets: Mapping[str, A
     return Simulation(apply_overrides(sc, sets), pp, profile=profile).run()
 
 
+def gap_bounds(params: Mapping[str, Any]) -> tuple[float, float]:
+    """The physical range of a nonlinear run's gap with contact on: at most ``z_o`` into the
+    rail contact and at most ``z_o`` into the skid pad (``[-z_o, skid_gap + z_o]``, m; at
+    the default stiffnesses 160 kN and 80 kN on one magnet, 23 and 11 F_o).  A gap beyond
+    it is no contact the contact springs model but a blown-up integration."""
+    z_o = float(params["vehicle.magnet.nominal_gap"])
+    return -z_o, float(params["vehicle.limits.skid_gap"]) + z_o
+
+
 def outcome(res: SimulationResult) -> str:
-    """``"diverged"`` (a non-finite gap: the fixed-step integration blew up), ``"contact"``
-    (a contact event of the nonlinear model's unilateral contacts or, for a linear-magnet
-    run, a sensor gap out of [0, 2 z_o]: not physically valid) or ``"ok"``."""
+    """``"diverged"`` (the fixed-step integration blew up: a non-finite gap or, for a
+    nonlinear run with contact on, a gap out of :func:`gap_bounds`), ``"contact"`` (a contact
+    event of the nonlinear model's unilateral contacts or, for a linear-magnet run, a sensor
+    gap out of [0, 2 z_o]: not physically valid) or ``"ok"``."""
     S = res.summary
     if not (math.isfinite(S["gap_min_m"]) and math.isfinite(S["gap_max_m"])) or \
             not all(np.isfinite(res[n]).all() for n in _names(res, ".gap")):
         return "diverged"
     if S.get("magnet_model", "linear") == "linear":
         return "ok" if bool(S["physically_valid"]) else "contact"
+    prm = getattr(res, "params", None) or {}
+    if prm.get("vehicle.limits.contact", False):
+        lo, hi = gap_bounds(prm)
+        if not lo <= S["gap_min_m"] <= S["gap_max_m"] <= hi:
+            return "diverged"
     return "contact" if int(S["contact_events"]) > 0 else "ok"
 
 
