@@ -184,3 +184,27 @@ def test_limits_act_as_stated(params):
     assert y["loop1.contact_force_z"] == 0.0
     _, y = run(z=1e-3)
     assert y["loop1.contact_force_z"] == 0.0
+
+
+def test_flux_equation_reads_the_held_gap(params):
+    """Eq. (19) with the field gap held at ``field_gap_floor``: the flux (c/2) i / max(z, z_f)
+    obeys d/dt = v - R i on both sides of the floor (1e-9 relative), so below the floor the
+    current does not follow the contact penetration rate."""
+    m = build_vehicle(params, "single_loop", "nonlinear")
+    lim, ems = MagnetLimits.from_params(params), m.ems
+    c, z_o, R = field_constant(params), params["vehicle.magnet.nominal_gap"], params["vehicle.magnet.resistance"]
+    for z_abs in (3e-3, 0.8e-3, 0.3e-3, -1e-3):  # above the 0.5 mm floor, and below it (into the rail contact)
+        for zd in (-0.5, 0.5):
+            x = np.r_[z_abs - z_o, zd, 2.0, np.zeros(5)]
+            u = np.r_[0.0, 0.0, 0.0, 50.0]
+            xd = np.asarray(m.dynamics(x, u, 0.0)).ravel()
+            y = dict(zip(m.output_names, np.asarray(m.outputs(x, u, 0.0)).ravel()))
+            i, v = ems.i_o + 2.0, ems.v_o + y["loop1.voltage"]
+            zf = max(z_abs, lim.field_gap_floor)
+            zfd = zd if z_abs > lim.field_gap_floor else 0.0
+            flux_rate = 0.5 * c * (xd[2] / zf - i * zfd / zf**2)
+            assert flux_rate == pytest.approx(v - R * i, rel=1e-9), (z_abs, zd)
+    # below the floor the current rate does not depend on the gap rate at all
+    rates = [np.asarray(m.dynamics(np.r_[-1e-3 - z_o, zd, 2.0, np.zeros(5)], np.zeros(4), 0.0)).ravel()[2]
+             for zd in (-1.0, 1.0)]
+    assert rates[0] == rates[1]

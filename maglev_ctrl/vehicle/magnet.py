@@ -137,6 +137,14 @@ class NonlinearMagnet:
         z = self.z_o + gap
         return ca.fmax(z, self.limits.field_gap_floor) if self._contact_on() else z
 
+    def _field_gap_rate(self, gap, gap_rate):
+        """The rate of :meth:`_field_gap`: zero while the gap is held at the floor, so that the
+        flux (c/2) i / z of Eq. (19) is the one of the held gap (else the current would follow
+        the contact penetration, i z_rate / floor, while the force does not)."""
+        if not self._contact_on():
+            return gap_rate
+        return ca.if_else(self.z_o + gap > self.limits.field_gap_floor, gap_rate, 0)
+
     def _field_current(self, i_abs):
         """The current the field force reads: clipped to the current bounds, if any."""
         lim = self.limits
@@ -158,7 +166,7 @@ class NonlinearMagnet:
         if lim is not None:
             v_abs = ca.fmin(ca.fmax(v_abs, -lim.voltage_max), lim.voltage_max)
         i_abs = ems.i_o + cur
-        cur_dot = self.current_rate(i_abs, self._field_gap(gap_s), gapd_s, v_abs)
+        cur_dot = self.current_rate(i_abs, self._field_gap(gap_s), self._field_gap_rate(gap_s, gapd_s), v_abs)
         if lim is not None:
             cur_dot = ca.if_else(ca.logic_and(i_abs >= lim.current_max, cur_dot > 0), 0, cur_dot)
             if lim.unidirectional:
