@@ -147,13 +147,14 @@ def gap_bounds(params: Mapping[str, Any]) -> tuple[float, float]:
     """The physical range of a nonlinear run's gap with contact on: at most ``z_o`` into the
     rail contact and at most ``z_o`` into the skid pad (``[-z_o, skid_gap + z_o]``, m; at
     the default stiffnesses 160 kN and 80 kN on one magnet, 23 and 11 F_o).  A gap beyond
-    it is no contact the contact springs model but a blown-up integration."""
+    it is outside what the contact springs model: a blown-up integration (finite but huge
+    gaps and forces) or an impact too hard for them (a rail step larger than the gap)."""
     z_o = float(params["vehicle.magnet.nominal_gap"])
     return -z_o, float(params["vehicle.limits.skid_gap"]) + z_o
 
 
 def outcome(res: SimulationResult) -> str:
-    """``"diverged"`` (the fixed-step integration blew up: a non-finite gap or, for a
+    """``"diverged"`` (the run left the modelled physics: a non-finite gap or, for a
     nonlinear run with contact on, a gap out of :func:`gap_bounds`), ``"contact"`` (a contact
     event of the nonlinear model's unilateral contacts or, for a linear-magnet run, a sensor
     gap out of [0, 2 z_o]: not physically valid) or ``"ok"``."""
