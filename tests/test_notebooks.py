@@ -283,7 +283,8 @@ SHOWN["07_nonlinear_limits.ipynb"] = {
     "validity figure": "S_lin['magnet_linearisation_error_max']", "scaling ratio": "scaling_ratio",
     "train outcome": "train_outcome", "train gap min [mm]": "train_gap_min_mm",
     "train gap max [mm]": "train_gap_max_mm", "step ok [mm]": "step_ok_mm", "step fail [mm]": "step_fail_mm",
-    "step tol [mm]": "step_tol_mm", "step runs": "step_runs", "elapsed [s]": "elapsed_s",
+    "step tol [mm]": "step_tol_mm", "step runs": "step_runs", "step 1 mm, no voltage limit": "step_1mm_no_limit",
+    "elapsed [s]": "elapsed_s",
 }
 # the full study's brackets (docs/figures/make_limits.py, tolerance 0.1 mm, dt = 0.1 ms;
 # docs/figures/limits/steps.csv): case -> (largest step ridden over, smallest step with contact), mm
@@ -297,8 +298,12 @@ def _check_limits(f: dict) -> list[str]:
     the linear run's validity figure is the README's 1.44 %; halving the amplitude divides
     the difference by about 4 (O(eps^2): 3.5..4.5).  (b) at the resonance (440 km/h) the
     linear model leaves [0, 2 z_o] (README, Fig. 17), each linear outcome follows from the
-    gaps shown, and the nonlinear model with the voltage limit does not ride through either.  (c) every bisection bracket is a contact-free run and a failed one no wider than
-    the tolerance, and it holds the full study's finer bracket."""
+    gaps shown, and the nonlinear model with the voltage limit does not ride through either
+    but runs through at the base step: contact, with its smallest gap within the contact
+    springs' range (-z_o, limits_study.gap_bounds).  (c) every bisection bracket is a
+    contact-free run and a failed one no wider than the tolerance, and it holds the full
+    study's finer bracket; without the voltage limit a 1 mm step (rail lower) rides through
+    (the current floor: the full study's bracket is 1.44 / 1.50 mm, README)."""
     bad = []
     for q, d in f["peak rel diff"].items():
         if not abs(d) < 0.015:
@@ -321,9 +326,11 @@ def _check_limits(f: dict) -> list[str]:
             bad.append(f"(b) {case}: no contact reported with gaps {gmin:.2f}..{gmax:.2f} mm")
     if f["train outcome"].get("440 linear -") != "contact":
         bad.append(f"(b) linear model at 440 km/h: {f['train outcome'].get('440 linear -')} (README: contact)")
-    if f["train outcome"].get("440 nonlinear on") not in ("contact", "diverged"):
-        bad.append(f"(b) nonlinear model with the voltage limit at 440 km/h: "
-                   f"{f['train outcome'].get('440 nonlinear on')} (README 'Nonlinear limits': it does not ride through)")
+    o440 = f["train outcome"].get("440 nonlinear on")
+    if o440 != "contact" or not f["train gap min [mm]"]["440 nonlinear on"] > -z_o_mm:
+        bad.append(f"(b) nonlinear model with the voltage limit at 440 km/h: {o440}, "
+                   f"smallest gap {f['train gap min [mm]'].get('440 nonlinear on')} mm (README 'Nonlinear limits': "
+                   "contact, within the contact springs' range)")
     tol = f["step tol [mm]"]
     for case, runs in f["step runs"].items():
         ok, fail = f["step ok [mm]"][case], f["step fail [mm]"][case]
@@ -334,6 +341,9 @@ def _check_limits(f: dict) -> list[str]:
         fine = STEP_FINE_MM.get(case)
         if fine and not (ok <= fine[0] + 1e-9 and fail >= fine[1] - 1e-9):
             bad.append(f"(c) {case}: bracket [{ok}, {fail}] mm does not hold the full study's {fine} mm")
+    if f["step 1 mm, no voltage limit"] != "ok":
+        bad.append(f"(c) Table 3 without the voltage limit at a 1 mm step: {f['step 1 mm, no voltage limit']} "
+                   "(README: rides over up to 1.44 mm with the current floor)")
     return bad
 
 
