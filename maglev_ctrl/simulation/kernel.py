@@ -461,7 +461,8 @@ class CoupledModel:
         self.record = ca.Function("coupled_record", [X, t, U, P], self._rec_on(X, t, t, U, P, *undelayed),
                                   ["X", "t", "U", "P"], ["Y", "G"])
         if M:
-            self.controller_voltage = ca.Function("coupled_v_ctrl", [X, t, U, P], [on[1]], ["X", "t", "U", "P"],
+            v_on = self._rhs_on(X, t, t, U, P, *undelayed)[1]  # "on a span" decided at t itself
+            self.controller_voltage = ca.Function("coupled_v_ctrl", [X, t, U, P], [v_on], ["X", "t", "U", "P"],
                                                   ["v_ctrl"])
         self.step = self._build_step()
         if self.step.has_free():
