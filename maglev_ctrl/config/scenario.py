@@ -53,6 +53,11 @@ SCENARIO_KEYS: dict[str, tuple[str, str, str]] = {
     "initial_mode": ("str", "", "with speed_kmh = 0: the girder mode that starts with a modal velocity, e.g. "
                      "'span1.vertical1'; '' for none (the run starts from the static equilibrium)"),
     "initial_mode_velocity": ("float", "any", "that mode's initial velocity, m*sqrt(kg)/s (mass-normalised modes)"),
+    "initial_gap_loop": ("str", "", "with speed_kmh = 0: the loop whose sensor gap starts displaced, e.g. "
+                         "'bogie1.loop1' (vehicle 1) or 'vehicle2.bogie1.loop1'; '' for none"),
+    "initial_gap_offset_m": ("float", "any", "that loop's initial sensor-gap offset, m (+ opens the gap; the bogie "
+                             "is moved rigidly so that its other gaps change least, README 'Stability on the "
+                             "guideway'); |offset| < the nominal gap"),
     # ---- end parked runs
     "layout.run_in_m": ("float", "nonnegative", "rigid ground before the first span, m"),
     "layout.n_spans": ("int", "any", "number of consecutive simply supported spans (>= 1)"),
@@ -118,6 +123,8 @@ class Scenario:
     duration_s: float = 0.0
     initial_mode: str = ""
     initial_mode_velocity: float = 0.0
+    initial_gap_loop: str = ""
+    initial_gap_offset_m: float = 0.0
     run_in_m: float = 200.0
     n_spans: int = 1
     run_out_m: float = 75.0
@@ -202,6 +209,13 @@ def _validated(sc: Scenario, where: str) -> Scenario:
     if sc.speed_kmh > 0 and (sc.initial_mode or sc.initial_mode_velocity):
         raise _bad(where, "initial_mode", sc.initial_mode, "'' and initial_mode_velocity = 0 for a moving run "
                    "(an initial girder mode velocity is for parked runs, speed_kmh = 0)")
+    if sc.speed_kmh > 0 and (sc.initial_gap_loop or sc.initial_gap_offset_m):
+        key = "initial_gap_loop" if sc.initial_gap_loop else "initial_gap_offset_m"
+        raise _bad(where, key, getattr(sc, key), "'' and initial_gap_offset_m = 0 for a moving run (an initial "
+                   "gap offset is for parked runs, speed_kmh = 0)")
+    if sc.initial_gap_offset_m and not sc.initial_gap_loop:
+        raise _bad(where, "initial_gap_loop", sc.initial_gap_loop, "a loop name such as 'bogie1.loop1' with "
+                   f"initial_gap_offset_m = {sc.initial_gap_offset_m!r}")
     if sc.span_overrides and len(sc.span_overrides) != sc.n_spans:
         raise _bad(where, "layout.span_overrides", list(sc.span_overrides),
                    f"one table per span ({sc.n_spans} spans)")

@@ -243,6 +243,7 @@ def check_run(scenario: Scenario | None = None, params: Params | None = None,
                                   f"for a parked run (speed_kmh = 0)")
         X0, t_end = parked_positions(sc, layout), sc.duration_s
         initial_mode_index(sc, modes)  # a clear error for an unknown mode name, before any work
+        _check_gap_offset(sc, p, model)
     else:
         t_end = (length + (sc.n_vehicles - 1) * sc.vehicle_spacing_m) / sc.speed + sc.extra_time_s
     n_steps = int(math.ceil(t_end / sc.dt_s - 1e-9))
@@ -312,6 +313,24 @@ def initial_mode_index(sc: Scenario, modes: ModalModel | None) -> int | None:
         raise SimulationError(f"{sc.source}: key 'scenario.initial_mode': value {sc.initial_mode!r}; expected a "
                               f"girder mode of this layout, e.g. {names[:3]}")
     return names.index(sc.initial_mode)
+
+
+def _check_gap_offset(sc: Scenario, p: Params, model: VehicleModel) -> None:
+    """``scenario.initial_gap_loop`` names a loop of a vehicle of the run and the offset
+    keeps the gap open (|offset| < the nominal gap)."""
+    from .standstill import split_loop_name
+
+    if not sc.initial_gap_loop:
+        return
+    i, loop = split_loop_name(sc.initial_gap_loop)
+    if i >= sc.n_vehicles or loop not in model.loop_names():
+        raise SimulationError(f"{sc.source}: key 'scenario.initial_gap_loop': value {sc.initial_gap_loop!r}; "
+                              f"expected a loop of one of the {sc.n_vehicles} {model.kind} vehicle(s), e.g. "
+                              f"{model.loop_names()[:2] or 'none: this vehicle kind has no loops'}")
+    z_o = p["vehicle.magnet.nominal_gap"]
+    if not abs(sc.initial_gap_offset_m) < z_o:
+        raise SimulationError(f"{sc.source}: key 'scenario.initial_gap_offset_m': value "
+                              f"{sc.initial_gap_offset_m!r}; expected |offset| < the nominal gap {z_o} m")
 # ---- end parked runs
 
 

@@ -32,6 +32,7 @@ from typing import Callable, Iterator
 import numpy as np
 
 from .assemble import Recorder
+from .standstill import parked_vehicle_offsets
 
 __all__ = ["FixedStepLoop", "CHUNK", "GROUND_CHUNK", "sigint_deferred"]
 
@@ -85,7 +86,8 @@ class FixedStepLoop:
 
     def start_parked(self, mode_index: int | None, mode_velocity: float) -> None:
         """A parked run (speed 0) starts from the static state of the vehicles on the
-        sagging girder, plus ``mode_velocity`` on the girder mode ``mode_index``."""
+        sagging girder, plus ``mode_velocity`` on the girder mode ``mode_index`` and the
+        scenario's initial gap offset (``initial_gap_loop``)."""
         plan = self.plan
         if plan.timeline.segments:  # one segment: the parked vehicles on their window
             seg = plan.timeline.segments[0]
@@ -97,6 +99,8 @@ class FixedStepLoop:
             self.q[win.index], self.qd[win.index] = X[nx * K:nx * K + nw], X[nx * K + nw:]
         if mode_index is not None:
             self.qd[mode_index] += mode_velocity
+        for i, dx in parked_vehicle_offsets(plan.sc, plan.model).items():  # scenario.initial_gap_loop
+            self.xv[i] = self.xv[i] + dx
 
     @property
     def n_done(self) -> int:
