@@ -182,3 +182,31 @@ def test_coupled_matrix_on_a_tabulated_unit_is_the_kernel_jacobian(few, m3):
     nx = m3.n_states
     assert np.any(A[:nx, nx:] != 0)
     assert np.max(np.abs(A - A_kernel)) <= 1e-9 * np.max(np.abs(A_kernel))
+
+
+@pytest.mark.slow
+def test_disk_margin_search_equals_the_full_computation(params, m3):
+    """DiskMarginSearch (lower bounds sigma_max(D M D^-1) with the ab13md scalings found so
+    far, ab13md only where a bound is below the smallest margin found) gives the disk margin
+    of linear.disk_margin (ab13md at all 65 frequencies) to 1e-9 relative, and the worst
+    frequency, along a warm-started scan (entry, quarter, midspan, with a 0.3 ms delay on
+    every loop, and the rigid-track vehicle after them: the critical frequency moves from
+    14.9 Hz to 744 Hz and back), with at most 4 ab13md calls per model (measured 2) against
+    65."""
+    from maglev_ctrl.analysis.delay import with_loop_delay
+
+    p = params.with_overrides({"guideway.n_modes_vertical": 3, "guideway.n_modes_lateral": 2,
+                               "guideway.n_modes_torsion": 2})
+    sc = default_scenario()
+    models = [gs.on_guideway_model(sc, p, x, 0.0, model=m3) for x in (0.0, 6.25, 12.5)]
+    models.append(with_loop_delay(models[-1], 3e-4, 4))
+    models.append(m3)
+    search = gs.DiskMarginSearch()
+    freqs = set()
+    for mdl in models:
+        fast, full = search(mdl), linear.disk_margin(mdl)
+        assert fast.disk_margin == pytest.approx(full.disk_margin, rel=1e-9)
+        assert fast.worst_freq_hz == pytest.approx(full.worst_freq_hz, rel=1e-9)
+        freqs.add(round(full.worst_freq_hz, 3))
+    assert len(freqs) >= 2  # the critical frequency did move along the scan
+    assert search.calls <= 4 * len(models)

@@ -25,7 +25,7 @@ from .coupled import CoupledLinearModel
 from .delay import with_loop_delay
 
 __all__ = ["GirderModeDamping", "GuidewayStabilityReport", "PositionScan", "on_guideway_model",
-           "girder_damping", "guideway_stability_report", "position_scan"]
+           "girder_damping", "guideway_stability_report", "position_scan", "DiskMarginSearch"]
 
 
 @dataclass(frozen=True)
@@ -135,6 +135,69 @@ def guideway_stability_report(cm: CoupledLinearModel, positions_m: Sequence[floa
                                    girder_damping(cm, pl))
 
 
+class DiskMarginSearch:
+    """The multiloop disk margin of :func:`~maglev_ctrl.analysis.linear.disk_margin` (the
+    same frequency grid and refinement, the same structured bound ``ab13md`` at each
+    frequency) with far fewer calls of that bound, warm-started along a scan.
+
+    At every grid frequency ``w`` the balanced sensitivity ``M(w)`` is evaluated (cheap);
+    for any positive diagonal ``D``, ``sigma_max(D M D^-1)`` bounds the structured
+    singular value from above, so ``1 / sigma_max(D M D^-1)`` bounds the disk margin at
+    ``w`` from below.  The bound ``ab13md`` is called at the frequency with the smallest
+    lower bound, its scaling ``D`` is added to the set that tightens the lower bounds of
+    the other frequencies, and this repeats until every frequency not yet evaluated has a
+    lower bound above the smallest margin found: that is the grid minimum, as the full
+    computation finds it.  The scalings found are kept for the next model of a scan
+    (``keep`` of them), so a neighbour position starts with bounds that are already tight
+    near its critical frequency.  ``calls`` counts the ``ab13md`` calls."""
+
+    def __init__(self, keep: int = 6):
+        self.keep, self.scalings, self.calls = int(keep), [], 0
+
+    @staticmethod
+    def _sensitivity(L, om: np.ndarray) -> np.ndarray:
+        import control
+
+        I = control.ss([], [], [], np.eye(L.ninputs))
+        mag, ph, _ = (I.feedback(L) - 0.5 * I).frequency_response(om)
+        return (mag * np.exp(1j * ph)).transpose(2, 0, 1)
+
+    def _grid_min(self, M: np.ndarray) -> tuple[int, float]:
+        from slycot import ab13md
+
+        n = M.shape[1]
+        blocks, types = np.ones(n, int), 2 * np.ones(n, int)
+        lb = 1.0 / np.linalg.norm(M, 2, axis=(1, 2))
+        for d in self.scalings:
+            lb = np.maximum(lb, 1.0 / np.linalg.norm(d[:, None] * M / d[None, :], 2, axis=(1, 2)))
+        exact = np.full(len(M), np.inf)
+        todo = np.ones(len(M), bool)
+        while todo.any():
+            k = int(np.flatnonzero(todo)[np.argmin(lb[todo])])
+            if lb[k] >= exact.min():
+                break
+            mu, d, _g, _x = ab13md(M[k], blocks, types)
+            self.calls += 1
+            exact[k], todo[k] = 1.0 / mu, False
+            d = np.asarray(d, float)
+            if np.all(d > 0):
+                self.scalings = (self.scalings + [d])[-self.keep:]
+                lb = np.maximum(lb, 1.0 / np.linalg.norm(d[:, None] * M / d[None, :], 2, axis=(1, 2)))
+        i = int(np.argmin(exact))
+        return i, float(exact[i])
+
+    def __call__(self, model) -> linear.DiskMargin:
+        """The disk margin of ``model`` (any model the margin code takes)."""
+        L = linear.all_loops_open(model)
+        om = linear.DISK_GRID_RAD_S
+        i, a = self._grid_min(self._sensitivity(L, om))
+        om2 = linear.disk_margin_refine_grid(om, i)
+        j, a2 = self._grid_min(self._sensitivity(L, om2))
+        if a2 < a:
+            return linear.DiskMargin.from_alpha(a2, om2[j] / (2 * math.pi))
+        return linear.DiskMargin.from_alpha(a, om[i] / (2 * math.pi))
+
+
 @dataclass(frozen=True)
 class PositionScan:
     """Figures over positions (rows) and speeds (columns)."""
@@ -156,13 +219,16 @@ def position_scan(scenario: Scenario, params: Params, positions_m: Sequence[floa
                   multiloop: bool = True, disk_freq_hz: Sequence[float] | None = None) -> PositionScan:
     """Spectral abscissa, least girder-mode damping and (``multiloop``) the multiloop disk
     margin of one vehicle at each position (centre from the first span's start, m) and
-    speed (km/h)."""
+    speed (km/h).  The disk margin on the default grid is :class:`DiskMarginSearch`'s,
+    warm-started from the previous position; ``disk_freq_hz`` gives a grid of its own
+    (every frequency evaluated)."""
     model = build_vehicle(params, scenario.model)
     from ..simulation.plan import build_layout
 
     layout = build_layout(scenario, params)
     P, S = np.asarray(positions_m, float), np.asarray(speeds_kmh, float)
     sa, zmin, dm = (np.full((len(P), len(S)), np.nan) for _ in range(3))
+    search = DiskMarginSearch()
     for j, v in enumerate(S):
         for i, x in enumerate(P):
             cm = on_guideway_model(scenario, params, x, v / 3.6, model=model, layout=layout)
@@ -171,6 +237,7 @@ def position_scan(scenario: Scenario, params: Params, positions_m: Sequence[floa
             sa[i, j] = max(p.re for p in pl)
             zmin[i, j] = min(g.zeta for g in girder_damping(cm, pl))
             if multiloop:
-                dm[i, j] = linear.disk_margin(delayed, disk_freq_hz).disk_margin
+                dm[i, j] = (search(delayed) if disk_freq_hz is None else
+                            linear.disk_margin(delayed, disk_freq_hz)).disk_margin
     return PositionScan(P, S, sa, zmin, dm)
 

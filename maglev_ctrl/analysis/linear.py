@@ -31,7 +31,7 @@ __all__ = [
     "Pole", "LoopMargins", "DiskMargin", "CommonGainMargin", "StabilityReport", "common_gain_margin",
     "statespace", "closed_loop", "open_loop", "all_loops_open", "plant", "controller",
     "pc_name", "poles", "loop_margins", "disk_margin", "stability_report", "rail_frequency_response",
-    "FrequencyResponse", "ModalResponse",
+    "FrequencyResponse", "ModalResponse", "DISK_GRID_RAD_S", "DISK_REFINE_POINTS", "disk_margin_refine_grid",
 ]
 
 def pc_name(name: str) -> str:
@@ -494,6 +494,22 @@ class DiskMargin:
     def to_dict(self) -> dict:
         return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in asdict(self).items()}
 
+    @classmethod
+    def from_alpha(cls, a: float, worst_freq_hz: float) -> "DiskMargin":
+        """The gain and phase ranges of a balanced disk of size ``a`` (see :func:`disk_margin`)."""
+        low = (2 - a) / (2 + a) if a < 2 else 0.0
+        high = (2 + a) / (2 - a) if a < 2 else math.inf
+        return cls(float(a), low, high, math.degrees(2 * math.atan(a / 2)), float(worst_freq_hz))
+
+
+DISK_GRID_RAD_S = np.logspace(-1.5, 3.7, 50)  # disk_margin's default grid (rad/s) ...
+DISK_REFINE_POINTS = 15  # ... refined by this many points between the minimum's neighbours
+
+
+def disk_margin_refine_grid(om: np.ndarray, i: int) -> np.ndarray:
+    """The refinement grid of :func:`disk_margin` around the coarse minimum ``om[i]``."""
+    return np.geomspace(om[max(i - 1, 0)], om[min(i + 1, len(om) - 1)], DISK_REFINE_POINTS)
+
 
 def disk_margin(model: VehicleModel | None = None, freq_hz: np.ndarray | None = None) -> DiskMargin:
     """Balanced (skew 0) multiloop disk margin of all loops broken together.
@@ -506,21 +522,17 @@ def disk_margin(model: VehicleModel | None = None, freq_hz: np.ndarray | None = 
     model = model or build_vehicle()
     L = all_loops_open(model)
     if freq_hz is None:
-        om = np.logspace(-1.5, 3.7, 50)
+        om = DISK_GRID_RAD_S
     else:
         om = 2 * math.pi * np.asarray(freq_hz, float)
     DM = np.asarray(control.disk_margins(L, om, skew=0.0, returnall=True)[0], float)
     i = int(np.argmin(DM))
     if freq_hz is None:  # refine around the coarse minimum
-        lo, hi = om[max(i - 1, 0)], om[min(i + 1, len(om) - 1)]
-        om2 = np.geomspace(lo, hi, 15)
+        om2 = disk_margin_refine_grid(om, i)
         DM2 = np.asarray(control.disk_margins(L, om2, skew=0.0, returnall=True)[0], float)
         if DM2.min() < DM[i]:
             om, DM, i = om2, DM2, int(np.argmin(DM2))
-    a = float(DM[i])
-    low = (2 - a) / (2 + a) if a < 2 else 0.0
-    high = (2 + a) / (2 - a) if a < 2 else math.inf
-    return DiskMargin(a, low, high, math.degrees(2 * math.atan(a / 2)), float(om[i] / (2 * math.pi)))
+    return DiskMargin.from_alpha(float(DM[i]), float(om[i] / (2 * math.pi)))
 
 
 @dataclass(frozen=True)
