@@ -187,6 +187,49 @@ def _stability_on_guideway(args, folder) -> int:
 # ---- end stability --on-guideway
 
 
+# ---- stability --map (the study over the guideway design space)
+def _stability_map(args, folder) -> int:
+    from .analysis import stability_map as sm
+    from .simulation.output import check_output_file
+
+    if args.model != "3d":
+        raise ParameterError(f"--model {args.model}: the stability map is of the 3D vehicle; expected --model 3d "
+                             f"with --map")
+    cfg = _config(args)
+    csv_path = check_output_file(args.map_csv) if args.map_csv else None
+    spec = sm.MapSpec.coarse() if args.map == "coarse" else sm.MapSpec()
+    bar = _Progress(_progress_enabled(args), f"stability map ({args.map} grid)")
+    try:
+        res = sm.stability_map(spec, cfg.params, cfg.scenario, on_progress=bar.fraction)
+    finally:
+        bar.close()
+    doc = res.summary()
+    if args.json:
+        _emit(args, _dumps(doc))
+    else:
+        print(f"stability map, {doc['points']} points: {doc['stable_points']} stable; without delay "
+              f"{'all stable' if doc['stable_without_delay'] else 'NOT all stable'}")
+        print(f"critical loop delay: rigid track {doc['rigid_critical_delay_s'] * 1e3:.4f} ms; on the guideway "
+              f"{doc['critical_delay_min_s'] * 1e3:.4f} ms at least ({doc['critical_delay_min_at']}), "
+              f"{doc['guideway_limited_points']} of {len(spec.f1_hz) * len(spec.mass_ratio) * len(spec.zeta)} "
+              f"design points below the rigid-track value")
+        for m, z, d, f, side in res.f1_crossings:
+            print(f"  boundary: mass ratio {m:.4g}, zeta {z:g}, delay {d * 1e3:g} ms: f1 = {f:.4g} Hz "
+                  f"(stable {side})")
+    with _sigint_deferred():
+        if csv_path is not None:
+            res.write_csv(csv_path)
+            _note(args, f"wrote {csv_path}")
+        if folder is not None:
+            from .simulation.output import write_figures
+
+            done = write_figures(folder, {"stability_map_abscissa.png": sm.plot_abscissa_map(res),
+                                          "stability_map_critical_delay.png": sm.plot_critical_delay(res)})
+            _note(args, f"wrote {len(done['files'])} figures to {folder.path}" + _removed_text(done))
+    return EXIT_OK
+# ---- end stability --map
+
+
 # --------------------------------------------------------------------------- options
 def _add_common(sp: argparse.ArgumentParser, params: bool = True, json_doc: bool = True) -> None:
     if params:
@@ -223,6 +266,8 @@ def cmd_stability(args) -> int:
         from .simulation.output import check_output_dir
 
         folder = check_output_dir(args.plots)
+    if args.map:
+        return _stability_map(args, folder)
     if args.on_guideway:
         return _stability_on_guideway(args, folder)
     p = _config(args).params
@@ -517,6 +562,15 @@ def _parser_stability(sub) -> None:
     sp.add_argument("--speed-kmh", default="0", metavar="V",
                     help="speed of the frozen-time model, km/h (default 0: standstill); a comma list scans speeds")
     # ---- end stability --on-guideway options
+    # ---- stability --map options
+    sp.add_argument("--map", choices=["full", "coarse"], default=None,
+                    help="the stability study over the guideway design space (f1 1-200 Hz, modal mass / vehicle "
+                         "mass 0.05-20, damping 0.002-0.05, loop delay 0-5 ms; README 'Where is the stability "
+                         "boundary?'): 'full' (12 x 12 x 3 x 9 points) or 'coarse' (5 x 5 x 2 x 4)")
+    sp.add_argument("--map-csv", default=None, metavar="FILE", help="with --map: write the table (one row per "
+                    "point) to FILE, atomically")
+    sp.add_argument("--progress", action="store_true", help="show progress on stderr also when it is not a terminal")
+    # ---- end stability --map options
     sp.set_defaults(func=cmd_stability)
 
 
