@@ -100,7 +100,8 @@ class FixedStepLoop:
         if mode_index is not None:
             self.qd[mode_index] += mode_velocity
         for i, dx in parked_vehicle_offsets(plan.sc, plan.model).items():  # scenario.initial_gap_loop
-            self.xv[i] = self.xv[i] + dx
+            self.xv[i] = self.xv[i].copy()
+            self.xv[i][:dx.size] += dx  # the model states; a delay buffer keeps the static history
 
     @property
     def n_done(self) -> int:
