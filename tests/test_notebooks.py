@@ -79,6 +79,12 @@ SHOWN = {
                               "'objective after': r.objective_after, **{f'{k} {w}': r.table[k][w] for k in RMS_ROWS "
                               "for w in ('before', 'after')}} for (m, pl), r in by_plates.items()}",
     },
+    "05_guideway_stability.ipynb": {
+        "stable without delay": "stable_without_delay", "rigid critical delay [ms]": "rigid_tc_ms",
+        "least critical delay [ms]": "min_tc_ms", "mode convergence [ms]": "conv_tc_ms",
+        "case critical delay [ms]": "tc_case_ms", "rigid abscissa at 0.3 ms [1/s]": "rigid_at_03",
+        "checks": "checks", "run rate errors": "run_rate_errors", "run frequency errors": "run_freq_errors",
+    },
     "06_real_guideways.ipynb": {
         "two-span f_1 [Hz]": "two_span_f1", "switch beam f_1 [Hz]": "switch_f1",
         "largest mode-file / built-in FE frequency difference [%]": "max_freq_difference_pct",
@@ -115,6 +121,10 @@ EXPECTED = {
         ("girder f_z1 [Hz]", 5.154, 5e-4, README), ("girder f_y1 [Hz]", 3.945, 5e-4, README),
         # Eq. (46) with i = 1: V = 3.6 f_z1 d_v = 3.6 x 5.1536 Hz x 12.1 m (the paper quotes 223.5 with 5.13 Hz)
         ("predicted resonance [km/h]", 224.5, 0.05, "Eq. (46), README girder frequency"),
+    ],
+    "05_guideway_stability.ipynb": [
+        ("stable without delay", True, 0, "the study's finding (docs/figures/stability_map, README)"),
+        ("rigid critical delay [ms]", 0.436, 5e-4, "README, Stability on the guideway (all 16 loops delayed)"),
     ],
     "06_real_guideways.ipynb": [
         # equal spans: the antisymmetric first mode is the simple span's first mode
@@ -270,9 +280,42 @@ def _check_real_guideways(f: dict) -> list[str]:
     return bad
 
 
+def _check_guideway_stability(f: dict) -> list[str]:
+    """Notebook 05: the parked time runs (exact delay line) grow and decay at the Pade
+    eigenvalue's rate and frequency within 2 % (issue 11); the confirmed point is stable
+    below and unstable above its critical delay, which lies below the rigid-track one (the
+    vehicle alone is stable at 0.3 ms), recomputed here with Pade order 8 (1 %); the
+    guideway lowers the least critical delay of the map; more modes lower the critical
+    delay of the map's worst point (the boundary is not converged in the mode count)."""
+    from maglev_ctrl.analysis import stability_map as sm
+    from maglev_ctrl.config.params import default_params
+
+    bad = []
+    for key in ("run rate errors", "run frequency errors"):
+        if not max(f[key]) < 0.02:
+            bad.append(f"{key} {f[key]} (expected < 2 %)")
+    c = f["checks"]
+    if not c["stable"]["run_rate"] < 0 < c["unstable"]["run_rate"]:
+        bad.append(f"run rates stable {c['stable']['run_rate']}, unstable {c['unstable']['run_rate']}")
+    if not c["stable"]["delay_ms"] < f["case critical delay [ms]"] < c["unstable"]["delay_ms"] \
+            < f["rigid critical delay [ms]"] or not f["rigid abscissa at 0.3 ms [1/s]"] < 0:
+        bad.append(f"critical delay of the confirmed point {f['case critical delay [ms]']} ms is not between the "
+                   f"run delays below the rigid-track {f['rigid critical delay [ms]']} ms")
+    p = default_params().with_overrides({f"guideway.n_modes_{m}": 1 for m in ("vertical", "lateral", "torsion")})
+    tc8 = 1e3 * sm.critical_delay(sm.design_model(p, 150.0, 0.1, 0.002), (0.0, 2e-4, 5e-4), 8)
+    if abs(tc8 / f["case critical delay [ms]"] - 1) > 0.01:
+        bad.append(f"critical delay with Pade 8 {tc8:.5f} ms, notebook (order 4) {f['case critical delay [ms]']:.5f}")
+    if not f["least critical delay [ms]"] < f["rigid critical delay [ms]"]:
+        bad.append("no design point limits the delay below the rigid-track value")
+    if not all(b < a for a, b in zip(f["mode convergence [ms]"], f["mode convergence [ms]"][1:])):
+        bad.append(f"critical delay against the mode count {f['mode convergence [ms]']} does not fall")
+    return bad
+
+
 CHECKS = {"01_stability.ipynb": _check_stability, "02_time_simulation.ipynb": _check_time_simulation,
           "03_resonance.ipynb": _check_resonance,
           "04_gain_redesign.ipynb": lambda f: _check_redesign(f) + _check_redesign_plates(f),
+          "05_guideway_stability.ipynb": _check_guideway_stability,
           "06_real_guideways.ipynb": _check_real_guideways}
 
 
@@ -405,6 +448,7 @@ def _params(name: str, *marks):
     _params("02_time_simulation.ipynb"),
     _params("03_resonance.ipynb", pytest.mark.slow),
     _params("04_gain_redesign.ipynb", pytest.mark.slow),
+    _params("05_guideway_stability.ipynb", pytest.mark.slow),
     _params("06_real_guideways.ipynb", pytest.mark.slow),
     _params("07_nonlinear_limits.ipynb", pytest.mark.slow),
 ])
