@@ -77,3 +77,16 @@ def test_small_map_table_and_boundary(params, tmp_path):
     assert np.all(np.isfinite(res.worst_position_m[limited]))
     assert np.all(res.critical_delay_worst_s[limited] <= res.critical_delay_s[limited] * (1 + 2 * spec.rtol))
     assert res.summary()["stable_without_delay"] is True
+
+
+def test_cli_map_bad_input_exits_2_before_work(tmp_path, capsys):
+    """maglev-ctrl stability --map: a 2D model, a CSV path that is a folder, and a bad --set
+    are refused with one line on stderr and exit 2 before the study starts."""
+    from maglev_ctrl.cli import main
+
+    for argv, words in ((["--map", "coarse", "--model", "2d"], "--model 2d"),
+                        (["--map", "coarse", "--map-csv", str(tmp_path)], "is a folder"),
+                        (["--map", "coarse", "--set", "controller.k9=1"], "controller.k9")):
+        assert main(["stability", *argv, "--quiet"]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], err

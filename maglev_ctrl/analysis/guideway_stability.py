@@ -215,6 +215,7 @@ class PositionScan:
                 "disk_margin": f(self.disk_margin), "stable": bool(np.all(self.spectral_abscissa < 0))}
 
 
+@linear.one_blas_thread
 def position_scan(scenario: Scenario, params: Params, positions_m: Sequence[float], speeds_kmh: Sequence[float] = (0.0,),
                   multiloop: bool = True, disk_freq_hz: Sequence[float] | None = None) -> PositionScan:
     """Spectral abscissa, least girder-mode damping and (``multiloop``) the multiloop disk

@@ -31,8 +31,27 @@ __all__ = [
     "Pole", "LoopMargins", "DiskMargin", "CommonGainMargin", "StabilityReport", "common_gain_margin",
     "statespace", "closed_loop", "open_loop", "all_loops_open", "plant", "controller",
     "pc_name", "poles", "loop_margins", "disk_margin", "stability_report", "rail_frequency_response",
-    "FrequencyResponse", "ModalResponse", "DISK_GRID_RAD_S", "DISK_REFINE_POINTS", "disk_margin_refine_grid",
+    "FrequencyResponse", "ModalResponse", "one_blas_thread", "DISK_GRID_RAD_S", "DISK_REFINE_POINTS",
+    "disk_margin_refine_grid",
 ]
+
+
+def one_blas_thread(fun):
+    """Decorator: run ``fun`` with one BLAS thread.  Scans and studies solve many
+    eigenproblems of a few hundred states, for which one thread is the fastest, and several
+    threads per process slow a shared machine down by an order of magnitude (measured 4.2 s
+    against 0.17 s for one 270-state ``eigvals`` at load 18 on 2 cores)."""
+    import functools
+
+    @functools.wraps(fun)
+    def wrapped(*args, **kw):
+        from ..simulation.blas import single_blas_thread
+
+        with single_blas_thread():
+            return fun(*args, **kw)
+
+    return wrapped
+
 
 def pc_name(name: str) -> str:
     """python-control forbids '.' in input/output names: ``bogie2.sensor3.gap`` is

@@ -51,6 +51,7 @@ from ..config.params import Params, default_params
 from ..config.scenario import Scenario, default_scenario
 from ..vehicle.model import VehicleModel, build_vehicle
 from .delay import with_loop_delay
+from .linear import one_blas_thread
 
 __all__ = ["MapSpec", "StabilityMap", "design_overrides", "design_model", "abscissa", "critical_delay",
            "stability_map", "mode_convergence", "plot_abscissa_map", "plot_critical_delay", "vehicle_mass",
@@ -96,6 +97,27 @@ def design_model(p: Params, f1_hz: float, mass_ratio: float, zeta: float, positi
     return on_guideway_model(sc, pd, x, 0.0, model=model, layout=build_layout(sc, pd))
 
 
+class _OpenLoopOnce:
+    """``model`` whose ``linearize`` is computed once per loop gain: a sweep or bisection
+    over the delay changes only the Pade filter around the same open-loop matrices."""
+
+    def __init__(self, model):
+        self.base, self._lin = model, {}
+
+    def __getattr__(self, name):
+        return getattr(self.base, name)
+
+    def linearize(self, loop_gain=1.0):
+        key = tuple(np.ravel(np.asarray(loop_gain, float)))
+        if key not in self._lin:
+            self._lin[key] = self.base.linearize(loop_gain)
+        return self._lin[key]
+
+
+def _once(model):
+    return model if isinstance(model, _OpenLoopOnce) else _OpenLoopOnce(model)
+
+
 def abscissa(cm, tau: float, order: int) -> tuple[float, float]:
     """Spectral abscissa (1/s) of ``cm`` with the delay ``tau`` (s) on every loop (Pade of
     ``order``) and the frequency (Hz) of the rightmost pole."""
@@ -105,13 +127,14 @@ def abscissa(cm, tau: float, order: int) -> tuple[float, float]:
     return float(ev[j].real), abs(float(ev[j].imag)) / (2 * math.pi)
 
 
+@one_blas_thread
 def critical_delay(cm, delays: Sequence[float], order: int, sa: Sequence[float] | None = None,
                    rtol: float = 1e-3) -> float:
     """The smallest delay (s) at which ``cm`` loses stability: the first unstable delay of
     the ascending grid ``delays`` and the stable one before it, bisected to ``rtol``;
     0 when unstable without delay, ``inf`` when stable at every grid delay.  ``sa`` are
     the abscissae at ``delays`` when already known."""
-    d = np.asarray(delays, float)
+    d, cm = np.asarray(delays, float), _once(cm)
     s = np.array([abscissa(cm, t, order)[0] for t in d]) if sa is None else np.asarray(sa, float)
     bad = np.flatnonzero(s >= 0)
     if not bad.size:
@@ -255,6 +278,7 @@ def _f1_crossings(sa: np.ndarray, spec: MapSpec, fun: Callable[[float, int, int,
     return out
 
 
+@one_blas_thread
 def stability_map(spec: MapSpec | None = None, params: Params | None = None, scenario: Scenario | None = None,
                   on_progress: Callable[[float], None] | None = None) -> StabilityMap:
     """Run the study (module text); ``on_progress(fraction)`` is called after every design
@@ -274,7 +298,7 @@ def stability_map(spec: MapSpec | None = None, params: Params | None = None, sce
     for i, f in enumerate(F):
         for j, mu in enumerate(M):
             for k, z in enumerate(Z):
-                cm = design_model(p, f, mu, z, spec.position_m, model, sc)
+                cm = _once(design_model(p, f, mu, z, spec.position_m, model, sc))
                 for m, d in enumerate(D):
                     sa[i, j, k, m], fr[i, j, k, m] = abscissa(cm, d, spec.pade_order)
                 tc[i, j, k] = critical_delay(cm, D, spec.pade_order, sa[i, j, k], spec.rtol)
@@ -306,7 +330,7 @@ def _worst_positions(res: StabilityMap, p: Params, model: VehicleModel, sc: Scen
     for i, j, k in near:
         f, mu, z = spec.f1_hz[i], spec.mass_ratio[j], spec.zeta[k]
         tau = float(res.critical_delay_s[i, j, k])
-        cms = [design_model(p, f, mu, z, x, model, sc) for x in xs]
+        cms = [_once(design_model(p, f, mu, z, x, model, sc)) for x in xs]
         s = [abscissa(cm, tau, spec.pade_order)[0] for cm in cms]
         w = int(np.argmax(s))
         res.worst_position_m[i, j, k] = xs[w]
@@ -314,6 +338,7 @@ def _worst_positions(res: StabilityMap, p: Params, model: VehicleModel, sc: Scen
                                                              rtol=spec.rtol)
 
 
+@one_blas_thread
 def mode_convergence(p: Params, points: Sequence[tuple[float, float, float]], n_modes: Sequence[int],
                      delays: Sequence[float], pade_order: int = 4, rtol: float = 1e-3,
                      scenario: Scenario | None = None) -> list[dict]:
