@@ -54,8 +54,8 @@ def test_small_map_table_and_boundary(params, tmp_path):
     is written atomically; every point is stable without delay (the study's finding) and
     the rigid-track critical delay bounds every design point's from above (to the
     bisection tolerance); a bisected f1 crossing (to 0.1 %) has opposite abscissa signs
-    1 % on either side; the guideway-limited points got a position scan whose worst critical
-    delay is not above the midspan one."""
+    1 % on either side; the guideway-limited points got a position scan whose worst
+    position is unstable just above the midspan's critical delay."""
     spec = sm.MapSpec(f1_hz=(5.0, 150.0), mass_ratio=(0.1, 10.0), zeta=(0.002,), delay_s=(0.0, 2e-4, 5e-4),
                       n_positions=3)
     res = sm.stability_map(spec, params)
@@ -75,7 +75,9 @@ def test_small_map_table_and_boundary(params, tmp_path):
     limited = res.critical_delay_s < res.rigid_critical_delay_s * (1 - 2 * spec.rtol)
     assert limited.any()  # the light lightly damped girder at 150 Hz limits the delay
     assert np.all(np.isfinite(res.worst_position_m[limited]))
-    assert np.all(res.critical_delay_worst_s[limited] <= res.critical_delay_s[limited] * (1 + 2 * spec.rtol))
+    for i, j, k in np.argwhere(limited):  # the worst position is unstable just above the midspan's critical delay
+        cm = sm.design_model(params, spec.f1_hz[i], spec.mass_ratio[j], spec.zeta[k], res.worst_position_m[i, j, k])
+        assert sm.abscissa(cm, res.critical_delay_s[i, j, k] * (1 + 2 * spec.rtol), spec.pade_order)[0] >= 0
     assert res.summary()["stable_without_delay"] is True
 
 
