@@ -9,7 +9,8 @@ of the scan, its time per position and the largest difference from the scan's ma
 
     python benchmarks/bench_guideway_stability.py [--positions 100] [--disk] [--check 3]
 
-Prints the wall times against the targets (< 2 s, < 60 s) and their ratios."""
+Prints the wall times against the targets (< 2 s, < 60 s) and their ratios; everything runs
+with one BLAS thread."""
 
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from maglev_ctrl.config.scenario import default_scenario
 from maglev_ctrl.vehicle.model import build_vehicle
 
 
+@linear.one_blas_thread  # every part measured with one BLAS thread, as the scan runs
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--positions", type=int, default=100)
