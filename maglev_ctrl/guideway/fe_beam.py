@@ -326,10 +326,15 @@ def _torsion_modes(unit: FEUnit) -> dict[str, np.ndarray] | None:
 
 def fe_modes(unit: FEUnit) -> TabulatedModes:
     """Solve the unit's FE model; vertical, lateral and torsion modes (in that order, each by
-    increasing frequency) tabulated on the FE nodes."""
+    increasing frequency) tabulated on the FE nodes.  The eigenproblems are solved on one
+    BLAS thread wherever this is called from, so that the modes are the same bits in a run
+    (which builds its layout on one thread) and in a mode file written from them."""
+    from ..simulation.blas import single_blas_thread
+
     x = unit.grid()
-    parts = {"vertical": _bending_modes(unit, "vertical"), "lateral": _bending_modes(unit, "lateral"),
-             "torsion": _torsion_modes(unit)}
+    with single_blas_thread():
+        parts = {"vertical": _bending_modes(unit, "vertical"), "lateral": _bending_modes(unit, "lateral"),
+                 "torsion": _torsion_modes(unit)}
     fam, om, ze, lump = [], [], [], []
     cols: dict[str, list[np.ndarray]] = {k: [] for k in ("w", "v", "theta", "My", "Mz")}
     key = {"vertical": ("w", "My"), "lateral": ("v", "Mz"), "torsion": ("theta", None)}
