@@ -306,16 +306,29 @@ def _print_summary(cfg, sim, res, doc) -> None:
           f"{-(-sim.n_steps // sc.record_every)} samples, dt {sc.dt_s:g} s "
           f"({res.timing.get('run_s', float('nan')):.2f} s run, {res.timing.get('build_s', float('nan')):.2f} s build)"
           + ("" if res.complete else " - INTERRUPTED: the finished part only"))
-    rows = [(k, v) for k, v in doc["summary"].items() if not k.startswith("check_")] + \
-        [(k, f"n/a ({why})") for k, why in doc["not_available"].items() if not k.startswith("check_")]
+    rows = [(k, v) for k, v in doc["summary"].items() if not k.startswith("check_") and v != ""]
     w = max(len(k) for k, _ in rows)
     for k, v in rows:
         unit = doc["units"].get(k, "")
         unit = f" {unit}" if unit not in ("", "-") and not isinstance(v, (bool, str)) else ""
         print(f"  {k:<{w}}  {v:.6g}{unit}" if isinstance(v, float) else f"  {k:<{w}}  {v}{unit}")
+    _print_not_available({k: why for k, why in doc["not_available"].items() if not k.startswith("check_")})
     _print_checks(res.summary)
     for m in doc["messages"]:
         print(f"note: {m}")
+
+
+def _print_not_available(why_by_key: dict) -> None:
+    """The summaries a run cannot give, once per reason (a linear run has a dozen magnet-limit
+    summaries that share one), with their keys (summary.json lists each with its reason)."""
+    import textwrap
+
+    by_reason: dict[str, list[str]] = {}
+    for k, why in why_by_key.items():
+        by_reason.setdefault(why, []).append(k)
+    for why, keys in by_reason.items():
+        print(f"  n/a ({why}):")
+        print(textwrap.fill(", ".join(keys), width=100, initial_indent="    ", subsequent_indent="    "))
 
 
 def _print_checks(summary) -> None:
