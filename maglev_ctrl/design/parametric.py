@@ -32,23 +32,14 @@ import numpy as np
 
 from ..analysis.delay import DelayedModel
 from ..config.params import ParameterError, Params
-from ..vehicle.model import OBSERVER_ORDER, controller_matrices
+from ..vehicle.model import CONTROLLER_CONSTANTS, OBSERVER_ORDER, controller_matrices, controller_vector
 
 __all__ = ["GAINS", "OBSERVER_CONSTANTS", "CONSTANTS", "ControllerFamily", "controller_vector"]
 
-GAINS = ("k1", "k2", "k3", "k4", "k5")
-OBSERVER_CONSTANTS = ("T1", "T2", "T3", "T4", "T5", "V1", "V2", "V3")
-CONSTANTS = GAINS + OBSERVER_CONSTANTS
+CONSTANTS = CONTROLLER_CONSTANTS  # k1..k5, then T1..T5, V1..V3
+GAINS = CONSTANTS[:5]
+OBSERVER_CONSTANTS = CONSTANTS[5:]
 _N = OBSERVER_ORDER
-
-
-def controller_vector(p: Params, values: dict | None = None):
-    """``kappa``: the entries of ``A_s`` (row by row), ``L_s`` (row by row), ``c`` and ``k1``
-    (numpy, or a CasADi column when ``values`` holds symbols)."""
-    A_s, L_s, c, k1 = controller_matrices(p, values)
-    if isinstance(A_s, np.ndarray):
-        return np.concatenate([A_s.ravel(), L_s.ravel(), c, [k1]])
-    return ca.vertcat(ca.vec(A_s.T), ca.vec(L_s.T), c, k1)
 
 
 def _unpack(kappa: np.ndarray):

@@ -27,6 +27,14 @@ The model is built once and locked: :class:`VehicleModel` holds named
 ``loop_gain`` and the exact Jacobians ``A, B, C, D`` (``loop_gain`` scales each
 controller's voltage; 1 = closed, 0 = that loop broken, see :mod:`maglev_ctrl.analysis.linear`).
 
+The controller of every loop enters only through its entries ``kappa``
+(:func:`controller_vector`: ``A_s``, ``L_s``, ``c``, ``k1`` of Eqs. 27-28, one set for all
+loops).  The UTM kinds are built with ``kappa`` symbolic: ``dynamics_k`` / ``outputs_k``
+take it as a fourth input, and ``dynamics`` / ``outputs`` are the same expressions with the
+model's own ``kappa`` substituted (the constants folded in), so a compiled kernel that reads
+``kappa`` as runtime data serves every controller of one vehicle structure
+(``structure_hash``).
+
 The magnet law is the one place where the linear and the nonlinear vehicle differ
 (``build_vehicle(..., magnet="nonlinear")``, :mod:`maglev_ctrl.vehicle.magnet`): Eqs. (23)-(24)
 or Eqs. (18)-(19) in the same deviation coordinates; ``A, B, C, D`` of the nonlinear model
@@ -50,13 +58,15 @@ from .interface import VehicleInterface, interface_points
 from .kinds import KindParts, moving_forces_parts, sprung_mass_parts
 from .magnet import MAGNET_MODELS, magnet_law
 
-__all__ = ["EMSConstants", "VehicleModel", "build_vehicle", "controller_matrices", "utm_magnet_loads", "VEHICLE_KINDS",
-           "SIMPLE_KINDS", "GUIDEWAY_KINDS"]
+__all__ = ["EMSConstants", "VehicleModel", "build_vehicle", "controller_matrices", "controller_vector",
+           "utm_magnet_loads", "VEHICLE_KINDS", "SIMPLE_KINDS", "GUIDEWAY_KINDS", "CONTROLLER_CONSTANTS"]
 
 DOF_NAMES = ("y", "z", "roll", "pitch", "yaw")
 DOFS_PER_BODY = len(DOF_NAMES)  # generalised coordinates of each rigid body (cabin, bogies)
 OBSERVER_ORDER = 5  # states of one UTM observer (Eq. 28)
 IY, IZ, IRX, IRY, IRZ = range(DOFS_PER_BODY)
+# the constants of the UTM controller (Table 3): they enter a model only through kappa
+CONTROLLER_CONSTANTS = ("k1", "k2", "k3", "k4", "k5", "T1", "T2", "T3", "T4", "T5", "V1", "V2", "V3")
 
 
 @dataclass(frozen=True)
@@ -116,6 +126,48 @@ def controller_matrices(p: Params, values: dict | None = None) -> tuple:
     cvec = mat([[-k1, -k1 * V1 + k2, k3, k1 * V1 + k4, k5]]).T if symbolic else \
         np.array([-k1, -k1 * V1 + k2, k3, k1 * V1 + k4, k5])
     return A_s, L_s, cvec, k1
+
+
+def controller_vector(p: Params, values: dict | None = None):
+    """``kappa``: the entries of ``A_s`` (row by row), ``L_s`` (row by row), ``c`` and ``k1``
+    of :func:`controller_matrices` (numpy, or a CasADi column when ``values`` holds symbols)."""
+    A_s, L_s, c, k1 = controller_matrices(p, values)
+    if isinstance(A_s, np.ndarray):
+        return np.concatenate([A_s.ravel(), L_s.ravel(), c, [k1]])
+    return ca.vertcat(ca.vec(A_s.T), ca.vec(L_s.T), c, k1)
+
+
+def _controller_blocks(p: Params, kappa: ca.SX) -> tuple:
+    """``(A_s, L_s, c, k1)`` as SX of the symbolic entries ``kappa`` (the layout of
+    :func:`controller_vector`), with the structural zeros of Eqs. 27-28 (those that are 0
+    whatever the constants) left out, so that the expressions built from them are those of
+    the numeric matrices."""
+    generic = controller_vector(p, {n: ca.SX.sym(n) for n in CONTROLLER_CONSTANTS})
+    n = OBSERVER_ORDER
+
+    def block(first: int, rows: int, cols: int) -> ca.SX:
+        M = ca.SX(rows, cols)
+        for r in range(rows):
+            for c in range(cols):
+                i = first + r * cols + c
+                if not generic[i].is_zero():
+                    M[r, c] = kappa[i]
+        return M
+
+    return block(0, n, n), block(n * n, n, 2), block(n * n + 2 * n, n, 1), kappa[n * n + 3 * n]
+
+
+def _controlled_functions(names: tuple[str, str], sym: tuple, kappa_value: np.ndarray, xdot, y) -> tuple:
+    """``(dynamics, outputs, dynamics_k, outputs_k)`` of a model built with the symbolic
+    controller entries ``sym[3]``: the ``_k`` functions take them as input ``kappa``; the
+    others have ``kappa_value`` substituted (its constants folded into the expressions)."""
+    x, u, g, kap = sym
+    fixed = ca.substitute([xdot, y], [kap], [ca.DM(kappa_value)])
+    io = ["x", "u", "loop_gain"]
+    return (ca.Function(names[0], [x, u, g], [fixed[0]], io, ["xdot"]),
+            ca.Function(names[1], [x, u, g], [fixed[1]], io, ["y"]),
+            ca.Function(names[0] + "_k", [x, u, g, kap], [xdot], io + ["kappa"], ["xdot"]),
+            ca.Function(names[1] + "_k", [x, u, g, kap], [y], io + ["kappa"], ["y"]))
 
 
 @dataclass
@@ -190,10 +242,19 @@ def _kinematics(p: Params) -> _Kinematics:
     return _Kinematics(Gz, Gy, Jz, Jy, Jsz, Pz, Py)
 
 
-def _hash_params(p: Params, kind: str, magnet: str = "linear") -> str:
+# the controller keys that do not shape a model built with kappa as an input: the constants
+# (they enter through kappa) and the loop delay (read by the analyses and the delay line only)
+_RUNTIME_CONTROLLER_KEYS = tuple(f"controller.{n}" for n in CONTROLLER_CONSTANTS) + \
+    ("controller.loop_delay_s", "controller.loop_delay_pade_order")
+
+
+def _hash_params(p: Params, kind: str, magnet: str = "linear", runtime_controller: bool = False) -> str:
+    """Hash of the parameters a model of ``kind`` reads; with ``runtime_controller`` without
+    the controller constants and the loop delay (the hash of the model's structure)."""
     # the linear model does not read vehicle.limits.*: its hash (and compiled-code cache) ignores them
     keep = ("vehicle.", "controller.") + (("vehicle_kinds.",) if kind in SIMPLE_KINDS else ())  # UTM: hash kept
-    drop = ("vehicle.limits.",) if magnet == "linear" else ()
+    drop = (("vehicle.limits.",) if magnet == "linear" else ()) + (_RUNTIME_CONTROLLER_KEYS if runtime_controller
+                                                                   else ())
     tag = kind if magnet == "linear" else f"{kind}:{magnet}"
     blob = json.dumps({"kind": tag, "params": {k: v for k, v in sorted(p.to_dict().items())
                                                  if k.startswith(keep) and not (drop and k.startswith(drop))}},
@@ -258,6 +319,12 @@ class VehicleModel(NamedModel):
     state_names, input_names, output_names : tuple of str
     dynamics : casadi.Function ``(x, u, loop_gain) -> (xdot)``
     outputs : casadi.Function ``(x, u, loop_gain) -> (y)``
+    dynamics_k, outputs_k : the same with a fourth input ``kappa``, the controller entries
+        (:func:`controller_vector`); a model whose controller is not an input (the simple
+        kinds, a model made from given functions) has ``kappa`` of length 0
+    kappa : numpy array, the model's own controller entries (what ``dynamics`` holds)
+    model_hash : hash of every parameter the model reads; ``structure_hash`` leaves out
+        what ``kappa`` carries (and the loop delay), so it is the same for every controller
     A, B, C, D : numpy arrays, exact Jacobians at ``loop_gain = 1`` (and, for the nonlinear
         magnet, at the levitated static state ``x = 0, u = 0``)
     ems : :class:`EMSConstants` (``None`` for the simple kinds, which have no magnets)
@@ -265,11 +332,22 @@ class VehicleModel(NamedModel):
     """
 
     def __init__(self, params: Params, kind: str, dynamics: ca.Function, outputs: ca.Function,
-                 names: SignalNames, ems: EMSConstants, kin: _Kinematics, n_loops: int, magnet: str = "linear"):
+                 names: SignalNames, ems: EMSConstants, kin: _Kinematics, n_loops: int, magnet: str = "linear",
+                 controlled: tuple | None = None):
+        """``controlled``: ``(dynamics_k, outputs_k, kappa)`` of a model built with its
+        controller entries as an input (``dynamics``/``outputs`` are those at ``kappa``);
+        None: the controller, if any, is part of ``dynamics``/``outputs``."""
         self.params = params
         self.kind = kind
         self.dynamics = dynamics
         self.outputs = outputs
+        if controlled is None:
+            self.dynamics_k, self.outputs_k = (_without_kappa(f) for f in (dynamics, outputs))
+            self.kappa = np.zeros(0)
+        else:
+            self.dynamics_k, self.outputs_k, kappa = controlled
+            self.kappa = np.array(kappa, float)
+            self.kappa.setflags(write=False)
         self.state_names = names.states
         self.input_names = names.inputs
         self.output_names = names.outputs
@@ -280,6 +358,8 @@ class VehicleModel(NamedModel):
         self.magnet_tag = magnet  # 'linear', 'nonlinear' or 'nonlinear-unlimited' (no vehicle.limits)
         self.magnet = magnet.split("-")[0]
         self.model_hash = _hash_params(params, kind, magnet)
+        # without loops, or with kappa an input, the controller constants do not shape the model
+        self.structure_hash = _hash_params(params, kind, magnet, controlled is not None or n_loops == 0)
         for f in (dynamics, outputs):
             if f.has_free():
                 raise RuntimeError(f"internal error: {f.name()} has free variables {f.get_free()}")
@@ -296,6 +376,11 @@ class VehicleModel(NamedModel):
         self._jac = ca.Function(f"{dynamics.name()}_linear", [g], jacs, ["loop_gain"], ["A", "B", "C", "D"])
         A, B, C, D = self.linearize()
         self.A, self.B, self.C, self.D = A, B, C, D
+
+    @property
+    def n_kappa(self) -> int:
+        """Length of the controller input ``kappa`` of ``dynamics_k`` / ``outputs_k``."""
+        return int(self.kappa.size)
 
     def linearize(self, loop_gain: Sequence[float] | float = 1.0):
         """Exact ``(A, B, C, D)`` at the given per-loop gain(s)."""
@@ -325,6 +410,13 @@ class VehicleModel(NamedModel):
         tag = "" if self.magnet == "linear" else f" {self.magnet} magnet,"
         return (f"VehicleModel({self.kind}:{tag} {self.n_states} states, {self.n_inputs} inputs, "
                 f"{self.n_outputs} outputs, hash {self.model_hash})")
+
+
+def _without_kappa(f: ca.Function) -> ca.Function:
+    """``f(x, u, loop_gain)`` with an unused fourth input ``kappa`` of length 0."""
+    x, u, g = (ca.SX.sym(n, f.sparsity_in(i)) for i, n in enumerate(("x", "u", "loop_gain")))
+    return ca.Function(f.name() + "_k", [x, u, g, ca.SX.sym("kappa", 0)], [f(x, u, g)],
+                       ["x", "u", "loop_gain", "kappa"], [f.name_out(0)])
 
 
 def _outputs_3d(e: dict, names: dict, kin: "_Kinematics", nb: int) -> tuple[list[str], ca.SX]:
@@ -391,7 +483,9 @@ def _build_3d(p: Params, magnet: str = "linear", limits: bool = True) -> Vehicle
     nl = nb * ns
     nm = nb * nk
     loop_of = [j * ns + (p["vehicle.magnet.loop"][k] - 1) for j in range(nb) for k in range(nk)]
-    A_s, L_s, cvec, k1 = controller_matrices(p)
+    kappa0 = controller_vector(p)
+    kap = ca.SX.sym("kappa", kappa0.size)
+    A_s, L_s, cvec, k1 = _controller_blocks(p, kap)
     mode = p["controller.acceleration_signal"]
     guid = p["vehicle.magnet.guidance_sign"]
 
@@ -442,8 +536,8 @@ def _build_3d(p: Params, magnet: str = "linear", limits: bool = True) -> Vehicle
     gapdd_s = acc_abs_s - zrdd_s
     meas_acc = gapdd_s if mode == "gap" else acc_abs_s
     # controller (Eqs. 27-28), one column per loop
-    v_ctrl = k1 * meas_acc + ca.mtimes(DM(cvec).T, obs).T
-    obs_dot = ca.mtimes(DM(A_s), obs) + ca.mtimes(DM(L_s[:, 0]), meas_acc.T) + ca.mtimes(DM(L_s[:, 1]), gap_s.T)
+    v_ctrl = k1 * meas_acc + ca.mtimes(cvec.T, obs).T
+    obs_dot = ca.mtimes(A_s, obs) + ca.mtimes(L_s[:, 0], meas_acc.T) + ca.mtimes(L_s[:, 1], gap_s.T)
     cur_dot, v_applied = law.current(cur, gap_s, gapd_s, g * v_ctrl + v_ext)  # Eq. (24) or (19)
     xdot = ca.vertcat(qd, qdd, cur_dot, ca.vec(obs_dot))
 
@@ -454,14 +548,13 @@ def _build_3d(p: Params, magnet: str = "linear", limits: bool = True) -> Vehicle
     names = dict(sensors=sensors, loops=loops, magnets=magnets, springs=springs)
     outputs, y = _outputs_3d(e, names, kin, nb)
 
-    f = ca.Function("vehicle3d_dynamics", [x, u, g], [xdot], ["x", "u", "loop_gain"], ["xdot"])
-    h = ca.Function("vehicle3d_outputs", [x, u, g], [y], ["x", "u", "loop_gain"], ["y"])
+    f, h, fk, hk = _controlled_functions(("vehicle3d_dynamics", "vehicle3d_outputs"), (x, u, g, kap), kappa0, xdot, y)
     groups = {
         "dof": dof, "loops": loops, "sensors": sensors, "magnets": magnets, "springs": springs,
         "mass": mass, "magnet_loop": loop_of,
     }
     return VehicleModel(p, "3d", f, h, SignalNames(tuple(states), tuple(inputs), tuple(outputs), groups), ems, kin, nl,
-                        law.tag)
+                        law.tag, (fk, hk, kappa0))
 
 
 # --------------------------------------------------------------------------- 2D reduction
@@ -613,12 +706,13 @@ def _build_2d(p: Params, m3: VehicleModel) -> VehicleModel:
         [f"{l}.voltage" for l in lname]
 
     x2, u2, g2 = ca.SX.sym("x", n2x), ca.SX.sym("u", n2u), ca.SX.sym("loop_gain", nl2)
+    kap = ca.SX.sym("kappa", m3.n_kappa)  # the same controller in every loop
     x3, u3, g3 = ca.mtimes(ca.DM(T), x2), ca.mtimes(ca.DM(S), u2), ca.mtimes(ca.DM(G), g2)
-    xdot2 = ca.mtimes(ca.DM(Pm), m3.dynamics(x3, u3, g3))
-    y3 = m3.outputs(x3, u3, g3)
+    xdot2 = ca.mtimes(ca.DM(Pm), m3.dynamics_k(x3, u3, g3, kap))
+    y3 = m3.outputs_k(x3, u3, g3, kap)
     outputs, y2 = _outputs_2d(p, m3, y3, loops2, mag2, spairs, mpairs, (sname, lname, mname))
-    f = ca.Function("vehicle2d_dynamics", [x2, u2, g2], [xdot2], ["x", "u", "loop_gain"], ["xdot"])
-    h = ca.Function("vehicle2d_outputs", [x2, u2, g2], [y2], ["x", "u", "loop_gain"], ["y"])
+    f, h, fk, hk = _controlled_functions(("vehicle2d_dynamics", "vehicle2d_outputs"), (x2, u2, g2, kap), m3.kappa,
+                                         xdot2, y2)
     mass3 = m3.groups["mass"]
     groups = {
         "dof": names2_dof, "loops": lname, "sensors": sname, "magnets": mname,
@@ -629,7 +723,7 @@ def _build_2d(p: Params, m3: VehicleModel) -> VehicleModel:
     }
     kin2 = _Kinematics(*(np.zeros((0, 0)) for _ in range(7)))
     return VehicleModel(p, "2d", f, h, SignalNames(tuple(states), tuple(inputs), tuple(outputs), groups), m3.ems,
-                        kin2, nl2, m3.magnet_tag)
+                        kin2, nl2, m3.magnet_tag, (fk, hk, m3.kappa))
 
 
 # --------------------------------------------------------------------------- single loop
@@ -648,7 +742,9 @@ def _build_single_loop(p: Params, magnet: str = "linear", limits: bool = True) -
     nb, ns, nk = p["vehicle.n_bogies"], p["vehicle.sensors_per_bogie"], p["vehicle.magnets_per_bogie"]
     m = (p["vehicle.cabin.mass"] + nb * p["vehicle.bogie.mass"]) / (nb * ns)
     n_mag = nk / ns
-    A_s, L_s, cvec, k1 = controller_matrices(p)
+    kappa0 = controller_vector(p)
+    kap = ca.SX.sym("kappa", kappa0.size)
+    A_s, L_s, cvec, k1 = _controller_blocks(p, kap)
     x = ca.SX.sym("x", 8)
     u = ca.SX.sym("u", 4)
     g = ca.SX.sym("loop_gain", 1)
@@ -660,9 +756,9 @@ def _build_single_loop(p: Params, magnet: str = "linear", limits: bool = True) -
         dF = dF - contact
     zdd = -n_mag * dF / m
     acc = zdd - zrdd if p["controller.acceleration_signal"] == "gap" else zdd
-    v_ctrl = k1 * acc + ca.mtimes(ca.DM(cvec).T, obs)
+    v_ctrl = k1 * acc + ca.mtimes(cvec.T, obs)
     idot, v = law.current(i, gap, gapd, g * v_ctrl + v_ext)  # Eq. (24) or (19)
-    obs_dot = ca.mtimes(ca.DM(A_s), obs) + ca.DM(L_s[:, 0]) * acc + ca.DM(L_s[:, 1]) * gap
+    obs_dot = ca.mtimes(A_s, obs) + L_s[:, 0] * acc + L_s[:, 1] * gap
     xdot = ca.vertcat(zd, zdd, idot, obs_dot)
     y = ca.vertcat(gap, zdd - zrdd, i, v_ctrl, v, dF, zdd)
     states = ("mass.z", "mass.z_dot", "loop1.current") + tuple(f"loop1.obs{k + 1}" for k in range(OBSERVER_ORDER))
@@ -671,12 +767,13 @@ def _build_single_loop(p: Params, magnet: str = "linear", limits: bool = True) -
                "loop1.force_z", "mass.acc_z")
     if contact is not None:
         y, outputs = ca.vertcat(y, contact), outputs + ("loop1.contact_force_z",)
-    f = ca.Function("single_loop_dynamics", [x, u, g], [xdot], ["x", "u", "loop_gain"], ["xdot"])
-    h = ca.Function("single_loop_outputs", [x, u, g], [y], ["x", "u", "loop_gain"], ["y"])
+    f, h, fk, hk = _controlled_functions(("single_loop_dynamics", "single_loop_outputs"), (x, u, g, kap), kappa0,
+                                         xdot, y)
     kin = _Kinematics(*(np.zeros((0, 0)) for _ in range(7)))
     groups = {"dof": ["mass.z"], "loops": ["loop1"], "sensors": ["loop1"], "magnets": ["loop1"],
               "mass": np.array([m])}
-    return VehicleModel(p, "single_loop", f, h, SignalNames(states, inputs, outputs, groups), ems, kin, 1, law.tag)
+    return VehicleModel(p, "single_loop", f, h, SignalNames(states, inputs, outputs, groups), ems, kin, 1, law.tag,
+                        (fk, hk, kappa0))
 
 
 # --------------------------------------------------------------------------- simple kinds
