@@ -31,20 +31,24 @@ Evaluation order inside one right-hand side call:
    and the recorded outputs.
 
 Everything that changes between runs of one model (speed, time step, positions of the
-vehicles and spans, modal frequencies, damping, shape coefficients) is a runtime
-parameter, so one compiled function serves a whole speed sweep.
+vehicles and spans, modal frequencies, damping, shape coefficients, and the controller:
+its entries ``kappa``, :func:`~maglev_ctrl.vehicle.model.controller_vector`) is a runtime
+parameter, so one compiled function serves a whole speed sweep or controller-gain sweep.
 
-The vehicle enters only through a :class:`VehicleFunction`: the linear vehicle as its
-exact matrices (``A x + B u``, ``C x + D u``), the nonlinear one
-(``scenario.magnet_model = "nonlinear"``, :mod:`maglev_ctrl.vehicle.magnet`) through its
-``dynamics``/``outputs`` functions; the step, its chaining and its compilation are the
-same for both.  With a loop delay (``delay_capacity > 0``, :class:`DelayLine`) every
+The vehicle enters only through a :class:`VehicleFunction`: the vehicle's
+``dynamics_k``/``outputs_k`` expressions with the controller entries ``kappa`` a
+symbol, the same for the linear magnet and the nonlinear one
+(``scenario.magnet_model = "nonlinear"``, :mod:`maglev_ctrl.vehicle.magnet`).  A coupled
+model is built once per vehicle structure (``VehicleModel.structure_hash``) and bound to
+each vehicle model of that structure by :meth:`CoupledModel.with_vehicle`, which puts
+that model's ``kappa`` into the parameter vector.  With a loop delay (``delay_capacity > 0``, :class:`DelayLine`) every
 loop is opened and its voltage input fed from a buffer of past controller voltages
 carried in the state.
 """
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import sys
 from typing import Sequence
@@ -74,36 +78,29 @@ _SX_OPTS = {"cse": True}
 class VehicleFunction:
     """The vehicle as the coupled kernel evaluates it (SX expressions).
 
-    The linear vehicle (``model.magnet == "linear"``) is its exact matrices: ``rates`` is
-    ``A x + B u`` and ``outputs`` ``C x + D u`` (rows selected first); the nonlinear one is
-    its ``model.dynamics`` / ``model.outputs`` functions.  ``open_loops`` sets every loop
-    gain to 0, so that each loop's applied voltage is its input ``<loop>.voltage`` (the
-    delay line feeds it); otherwise the loops are closed (gain 1)."""
+    ``rates`` and ``outputs`` are the model's ``dynamics_k`` / ``outputs_k`` at the
+    controller entries :attr:`kappa`, an SX symbol (length ``model.n_kappa``) that the
+    kernel's functions take as an input: no controller constant is part of the expressions.
+    For the linear magnet this costs fewer operations than the exact matrices ``A x + B u``
+    (3D: 2456 against 4149 SX instructions for the vehicle's rates, 2273 against 4970 for
+    every output row).  ``open_loops`` sets every loop gain to 0, so that each loop's
+    applied voltage is its input ``<loop>.voltage`` (the delay line feeds it); otherwise
+    the loops are closed (gain 1)."""
 
     def __init__(self, model: VehicleModel, open_loops: bool = False):
         self.model, self.open_loops = model, bool(open_loops)
         self.linear = model.magnet == "linear"
         self.gain = ca.DM.zeros(model.n_loops) if open_loops else ca.DM.ones(model.n_loops)
-        if self.linear:
-            mats = model.linearize(0.0) if open_loops else (model.A, model.B, model.C, model.D)
-            self.A, self.B, self.C, self.D = (ca.DM(ca.sparsify(ca.DM(M))) for M in mats)
+        self.kappa = ca.SX.sym("kappa", model.n_kappa)
 
     def rates(self, x, u):
         """``x' = f(x, u)``."""
-        if self.linear:
-            return ca.mtimes(self.A, x) + ca.mtimes(self.B, u)
-        return self.model.dynamics(x, u, self.gain)
+        return self.model.dynamics_k(x, u, self.gain, self.kappa)
 
     def outputs(self, x, u, rows, offset=None):
         """The output rows ``rows`` (a list of indices) at ``x``, ``u``, plus ``offset`` if
-        given (added first: ``(offset + C x) + D u``, the order of the operations of the
-        linear kernel before the nonlinear vehicle existed, so its results are the same
-        bit for bit)."""
-        rows = [int(r) for r in rows]
-        if self.linear:
-            Cx = ca.mtimes(self.C[rows, :], x)
-            return (Cx if offset is None else offset + Cx) + ca.mtimes(self.D[rows, :], u)
-        y = self.model.outputs(x, u, self.gain)[rows]
+        given."""
+        y = self.model.outputs_k(x, u, self.gain, self.kappa)[[int(r) for r in rows]]
         return y if offset is None else offset + y
 
 
@@ -257,6 +254,7 @@ class CoupledModel:
                           ("shape_data", sum(modes.data_sizes)), ("omega", self.nm), ("zeta", self.nm)]
         if vehicle_units is not None:
             self._p_blocks.append(("select", self.n_vehicles * vehicle_units * nS))
+        self._p_blocks.append(("kappa", model.n_kappa))  # the controller entries, one set for every vehicle
         self.n_p = sum(n for _, n in self._p_blocks)
         self._build()
         self._chunks: dict[int, ca.Function] = {}
@@ -267,11 +265,26 @@ class CoupledModel:
         return self.model.interface
 
     # ------------------------------------------------------------ parameters
+    def with_vehicle(self, model: VehicleModel) -> "CoupledModel":
+        """This coupled model (its functions and compiled chunks, shared) for another vehicle
+        model of the same structure (``structure_hash``): only :attr:`model`, whose
+        ``kappa`` :meth:`parameter_vector` puts in, differs."""
+        if model.structure_hash != self.model.structure_hash:
+            raise ValueError(f"internal error: {model!r} has another structure than the coupled model's "
+                             f"{self.model!r}")
+        if model is self.model:
+            return self
+        self.model_hash()  # computed once, for every binding
+        bound = copy.copy(self)
+        bound.model = model
+        return bound
+
     def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict, select=None) -> np.ndarray:
         """The runtime parameters: speed (m/s), vehicle start positions (m), the modes'
-        :meth:`~maglev_ctrl.guideway.modal.ModalModel.runtime_parameters` and, with vehicle
-        windows, each slot's ``select`` (:meth:`~.window.GirderWindow.selection`)."""
-        modal = dict(modal, select=[] if select is None else select)
+        :meth:`~maglev_ctrl.guideway.modal.ModalModel.runtime_parameters`, with vehicle
+        windows each slot's ``select`` (:meth:`~.window.GirderWindow.selection`), and the
+        controller entries ``kappa`` of :attr:`model`."""
+        modal = dict(modal, select=[] if select is None else select, kappa=self.model.kappa)
         vals = {"V": [speed], "X0": list(X0), **{k: list(np.reshape(modal[k], -1)) for k, _ in self._p_blocks[2:]}}
         out = []
         for name, n in self._p_blocks:
@@ -376,9 +389,10 @@ class CoupledModel:
         g_acc = ca.SX.zeros(nu, 1)
         if nm > 0:
             g_acc[self.iface.in_sen_zdd.tolist()] = rail[4]
+        kap = vf.kappa
         self.vehicle_loads = ca.Function(
-            "vehicle_loads", [xv, Xc, Xon, q, qd, ui, gp], [Q, u], ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp"],
-            ["Q", "u"], _SX_OPTS)
+            "vehicle_loads", [xv, Xc, Xon, q, qd, ui, gp, kap], [Q, u],
+            ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp", "kappa"], ["Q", "u"], _SX_OPTS)
         up = ca.SX.sym("u_part", nu)
         g_acc_f = ca.Function("g_acc", [Xc, Xon, q, qd, qdd, gp], [g_acc])
         uf = up + g_acc_f(Xc, Xon, q, qd, qdd, gp)
@@ -386,8 +400,8 @@ class CoupledModel:
         ufull, vc = self._delayed_input(xv, uf, dsym)
         xdot = vf.rates(xv, ufull)
         yrec = vf.outputs(xv, ufull, self.rec_rows)
-        names = ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp"] + ["buf", "v0", "w"][:len(dsym)]
-        ins = [xv, Xc, Xon, q, qd, qdd, up, gp] + dsym
+        names = ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp", "kappa"] + ["buf", "v0", "w"][:len(dsym)]
+        ins = [xv, Xc, Xon, q, qd, qdd, up, gp, kap] + dsym
         self.vehicle_rates = ca.Function("vehicle_rates", ins, [xdot] + ([vc] if dsym else []), names,
                                          ["xdot"] + (["v_ctrl"] if dsym else []), _SX_OPTS)
         # the recorded outputs are needed once per step only, not at every RK4 stage
@@ -419,7 +433,7 @@ class CoupledModel:
             gather, scatter = maps.gather, maps.scatter
             gpv = maps.unit_data(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
         qv, qdv = gather(qm), gather(qdm)
-        Qall, Upart = self.vehicle_loads.map(Nv, "serial")(Xv, Xcs, Xons, qv, qdv, Um, gpv)
+        Qall, Upart = self.vehicle_loads.map(Nv, "serial")(Xv, Xcs, Xons, qv, qdv, Um, gpv, pp["kappa"])
         if nm > 0:
             qddm = scatter(Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
         else:
@@ -430,7 +444,7 @@ class CoupledModel:
             v0 = ca.MX.zeros(nl, Nv) if v0 is None else v0
             w = ca.DM(np.eye(self.n_delay + 2)[:, 0]) if w is None else w  # the undelayed loop
             extra = [Bv, v0, w]
-        args = [Xv, Xcs, Xons, qv, qdv, gather(qddm), Upart, gpv] + extra
+        args = [Xv, Xcs, Xons, qv, qdv, gather(qddm), Upart, gpv, pp["kappa"]] + extra
         rates = self.vehicle_rates.map(Nv, "serial")(*args)
         Xdot, vc = (rates[0], rates[1]) if self.n_delay else (rates, None)
         Y = self.vehicle_outputs.map(Nv, "serial")(*args)
@@ -549,7 +563,8 @@ class CoupledModel:
     # ------------------------------------------------------------ hashing / compiling
     def model_hash(self) -> str:
         """Hash of the exact step function (its serialised CasADi graph holds every constant
-        of the vehicle and the structure), the CasADi version and the platform."""
+        of the vehicle but the controller entries, which are runtime data, and the
+        structure), the CasADi version and the platform."""
         if not hasattr(self, "_hash"):
             h = hashlib.sha256(self.step.serialize().encode())
             h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
@@ -684,23 +699,27 @@ class CompiledGround:
         return x, np.hstack(Ys) if Ys else np.zeros((self.cm.n_rec, 0))
 
 
-_COUPLED: dict = {}
+_COUPLED: dict = {}  # one coupled model per structure
+_BOUND: dict = {}  # ... bound to each vehicle model (its controller entries)
 
 
 def coupled_model(model: VehicleModel, slots: int, modes: ModalModel, torsion_coupling: str,
                   record: tuple, delay_capacity: int = 0, *, vehicle_units: int | None = None) -> CoupledModel:
     """The coupled model of a vehicle model with ``slots`` vehicle slots on ``modes``, built
-    once per process for each (vehicle, slots, modal structure, torsion coupling, recorded
-    outputs, delay-line capacity, units a slot sees); everything else (speed, positions,
-    spans, omega, zeta, shape data, the delay itself, which units a slot sees) is runtime
-    data.  The vehicle's hash names its magnet
-    model."""
-    key = (model.model_hash, slots, modes.structure_key(), torsion_coupling, record, int(delay_capacity),
+    once per process for each (vehicle structure, slots, modal structure, torsion coupling,
+    recorded outputs, delay-line capacity, units a slot sees) and bound to ``model``
+    (:meth:`CoupledModel.with_vehicle`); everything else (speed, positions, spans, omega,
+    zeta, shape data, the delay itself, which units a slot sees, the controller entries) is
+    runtime data.  The vehicle's structure hash names its magnet model."""
+    key = (model.structure_hash, slots, modes.structure_key(), torsion_coupling, record, int(delay_capacity),
            vehicle_units)
     if key not in _COUPLED:
         _COUPLED[key] = CoupledModel(model, slots, modes, torsion_coupling, record, delay_capacity,
                                      vehicle_units=vehicle_units)
-    return _COUPLED[key]
+    bound = key + (model.model_hash,)
+    if bound not in _BOUND:
+        _BOUND[bound] = _COUPLED[key].with_vehicle(model)
+    return _BOUND[bound]
 
 
 _GROUND: dict = {}
