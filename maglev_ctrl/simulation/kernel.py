@@ -299,6 +299,15 @@ class CoupledModel:
         speed and the modes' span and shape data."""
         return np.concatenate([[speed], *(np.reshape(modal[k], -1) for k in ("start", "length", "H_g", "shape_data"))])
 
+    @property
+    def vehicle_loads(self) -> ca.Function:
+        """``(x, Xc, Xc_on, q, qd, u_irr, gp) -> (Q, u)``: the modal loads and inputs of one
+        vehicle (:meth:`girder_parameters` gives ``gp``) with the controller entries of
+        :attr:`model`; the kernel's ``vehicle_loads_k`` takes them as a last input ``kappa``."""
+        f = self.vehicle_loads_k
+        ins = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in() - 1)]
+        return ca.Function("vehicle_loads", ins, f(*ins, ca.DM(self.model.kappa)), f.name_in()[:-1], f.name_out())
+
     def _split_p(self, P):
         res, i = {}, 0
         for name, n in self._p_blocks:
@@ -390,7 +399,7 @@ class CoupledModel:
         if nm > 0:
             g_acc[self.iface.in_sen_zdd.tolist()] = rail[4]
         kap = vf.kappa
-        self.vehicle_loads = ca.Function(
+        self.vehicle_loads_k = ca.Function(
             "vehicle_loads", [xv, Xc, Xon, q, qd, ui, gp, kap], [Q, u],
             ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp", "kappa"], ["Q", "u"], _SX_OPTS)
         up = ca.SX.sym("u_part", nu)
@@ -406,7 +415,7 @@ class CoupledModel:
                                          ["xdot"] + (["v_ctrl"] if dsym else []), _SX_OPTS)
         # the recorded outputs are needed once per step only, not at every RK4 stage
         self.vehicle_outputs = ca.Function("vehicle_outputs", ins, [yrec], names, ["y"], _SX_OPTS)
-        for fun in (self.vehicle_loads, self.vehicle_rates, self.vehicle_outputs):
+        for fun in (self.vehicle_loads_k, self.vehicle_rates, self.vehicle_outputs):
             if fun.has_free():
                 raise RuntimeError(f"internal error: {fun.name()} has free variables")
         self._build_coupled()
@@ -433,7 +442,7 @@ class CoupledModel:
             gather, scatter = maps.gather, maps.scatter
             gpv = maps.unit_data(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
         qv, qdv = gather(qm), gather(qdm)
-        Qall, Upart = self.vehicle_loads.map(Nv, "serial")(Xv, Xcs, Xons, qv, qdv, Um, gpv, pp["kappa"])
+        Qall, Upart = self.vehicle_loads_k.map(Nv, "serial")(Xv, Xcs, Xons, qv, qdv, Um, gpv, pp["kappa"])
         if nm > 0:
             qddm = scatter(Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
         else:
