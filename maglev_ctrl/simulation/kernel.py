@@ -27,8 +27,8 @@ Evaluation order inside one right-hand side call:
    from ``q, q'``, the vehicle inputs (without sensor accelerations), magnet forces and
    their modal loads;
 2. ``q'' = sum(loads) - 2 zeta omega q' - omega^2 q``;
-3. ``vehicle_rates`` mapped over the vehicles: sensor accelerations, ``x' = A x + B u``
-   and the recorded outputs.
+3. ``vehicle_rates`` mapped over the vehicles: sensor accelerations, ``x' = f(x, u)``
+   (the vehicle's dynamics at the controller entries ``kappa``) and the recorded outputs.
 
 Everything that changes between runs of one model (speed, time step, positions of the
 vehicles and spans, modal frequencies, damping, shape coefficients, and the controller:

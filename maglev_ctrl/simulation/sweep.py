@@ -12,7 +12,9 @@ axis keys and values, channels, and every pre-run check of the base configuratio
 
 A run that fails (a configuration error, or a physically invalid result such as gap
 contact) is recorded with its status and reason and does not stop the sweep.  Each worker
-process builds (and compiles) a model once and reuses it for all its runs.  A row holds
+process builds (and compiles) a model once and reuses it for all its runs, also across
+controller constants (``controller.k4``, ``controller.T1``, ...): they are runtime data of
+the compiled step, so a gain sweep compiles as much as one run.  A row holds
 the run's overrides, its status, its summaries (:data:`~maglev_ctrl.simulation.channels.
 SWEEP_SUMMARY_KEYS`) and the absolute maxima of the channels asked for; ``sweep.json``
 beside the table records the identity, the base scenario, the parameters and the axes.
