@@ -41,9 +41,9 @@ symbol, the same for the linear magnet and the nonlinear one
 (``scenario.magnet_model = "nonlinear"``, :mod:`maglev_ctrl.vehicle.magnet`).  A coupled
 model is built once per vehicle structure (``VehicleModel.structure_hash``) and bound to
 each vehicle model of that structure by :meth:`CoupledModel.with_vehicle`, which puts
-that model's ``kappa`` into the parameter vector.  With a loop delay (``delay_capacity > 0``, :class:`DelayLine`) every
-loop is opened and its voltage input fed from a buffer of past controller voltages
-carried in the state.
+that model's ``kappa`` into the parameter vector.  With a loop delay
+(``delay_capacity > 0``, :class:`DelayLine`) every loop is opened and its voltage input
+fed from a buffer of past controller voltages carried in the state.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ class VehicleFunction:
     kernel's functions take as an input: no controller constant is part of the expressions.
     For the linear magnet this costs fewer operations than the exact matrices ``A x + B u``
     (3D: 2456 against 4149 SX instructions for the vehicle's rates, 2273 against 4970 for
-    every output row).  ``open_loops`` sets every loop gain to 0, so that each loop's
+    all its outputs).  ``open_loops`` sets every loop gain to 0, so that each loop's
     applied voltage is its input ``<loop>.voltage`` (the delay line feeds it); otherwise
     the loops are closed (gain 1)."""
 
