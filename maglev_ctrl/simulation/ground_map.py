@@ -7,88 +7,270 @@ conjugate pairs with conjugate eigenvectors, and the inputs are real, so the mod
 coordinates of a pair stay conjugate: the state ``x = V z`` is the sum over the real modes
 plus twice the real part over one member of each pair.  :class:`HalfModalMap` evaluates
 exactly that map from the solver's public matrices (``mu``, ``G``, ``V``, ``Vinv``,
-``CV``, ``D``) with real arithmetic for the real modes and one complex recursion per
-pair (about half the products of the full complex map), drops the input columns that no
-rail input drives (always zero), and returns at once when a chunk starts at rest with
-zero inputs (a smooth track: the vehicle stays exactly at rest).  The results agree with
-the solver's to rounding (the regression reference holds to 1e-10).
+``CV``, ``D``) in real arithmetic, with about half the products of the full complex map:
+
+* the modal rows are the real modes two by two (a zero row pads an odd count) and, for
+  each pair, the real and imaginary part of one member, so the recursion is a set of
+  independent 2x2 blocks: ``diag(mu_a, mu_b)`` for two real modes, the rotation
+  ``[[Re mu, -Im mu], [Im mu, Re mu]]`` for a pair (the complex product written out);
+* the modal inputs are one product ``(Vinv G) U`` with the input columns that a rail
+  input drives (the others are always zero);
+* the recursion of all blocks runs in compiled code (:class:`BlockRecursion`, chunks of
+  :data:`BlockRecursion.K` steps through CasADi's buffer interface, no argument
+  conversion), or, without a compiler, as one first-order filter per mode;
+* a chunk that starts at rest with zero inputs returns at once (a smooth track: the
+  vehicle stays exactly at rest).
+
+The results agree with the solver's to rounding (the regression reference holds to 1e-10).
 """
 
 from __future__ import annotations
 
+import hashlib
+import sys
 import threading
 import weakref
 
+import casadi as ca
 import numpy as np
 from scipy.signal import lfilter
 
-from .kernel import GroundSolver
+from . import codegen
+from .kernel import GroundSolver, HalfStepInputs
 
-__all__ = ["HalfModalMap", "half_modal_map"]
+__all__ = ["HalfModalMap", "half_modal_map", "BlockRecursion", "block_recursion"]
 
 
-class HalfModalMap:
+class BlockRecursion:
+    """The modal recursion of the ground phase for ``m`` independent 2x2 blocks (state rows
+    ``2b, 2b + 1``), as a compiled CasADi function of :data:`K` steps chained by
+    ``mapaccum``; all coefficients are runtime data, so one compiled function serves every
+    vehicle with the same number of blocks.
+
+    Step k reads ``p_2k`` (carried), ``p_2k+1`` and ``p_2k+2`` (the modal image of the
+    inputs at the step's start, middle and end) and computes
+    ``z_k+1 = Mu z_k + C0 p_2k + Ch p_2k+1 + C1 p_2k+2``, each matrix block diagonal.  The
+    carried state is ``s_k = (z_k, p_2k)`` (4m values) and the per-step input
+    ``q_k = (p_2k+1, p_2k+2)``, so the rows of the half-step samples ``p_1 ... p_2n``
+    (C order) are the inputs of the steps without a copy."""
+
+    K = 64  # steps per compiled call (a shorter call is padded with zero inputs)
+
+    def __init__(self, m: int, fun: ca.Function):
+        self.m, self.fun = int(m), fun
+        self._local = threading.local()  # a CasADi buffer and padding arrays per thread
+
+    @staticmethod
+    def function(m: int, K: int) -> ca.Function:
+        """The CasADi function ``(s0 (4m), Q (4m x K), C (16m)) -> S (4m x K)``, S the carried
+        states after each step; C holds the blocks of Mu, C0, Ch, C1 (4m values each,
+        block b's ``(c11, c12, c21, c22)`` at ``4b``)."""
+        s, q, c = ca.SX.sym("s", 4 * m), ca.SX.sym("q", 4 * m), ca.SX.sym("c", 16 * m)
+        n = 2 * m
+
+        def blocks(k, v):  # block-diagonal matrix number k times v (2m)
+            cc, a, b = c[4 * m * k:4 * m * (k + 1)], v[0::2], v[1::2]
+            out = ca.SX.zeros(n)
+            out[0::2], out[1::2] = cc[0::4] * a + cc[1::4] * b, cc[2::4] * a + cc[3::4] * b
+            return out
+
+        z = blocks(0, s[:n]) + (blocks(1, s[n:]) + blocks(2, q[:n]) + blocks(3, q[n:]))  # Mu z + w
+        step = ca.Function("ground_block_step", [s, q, c], [ca.vertcat(z, q[n:])])
+        acc = step.mapaccum("ground_blocks", K, [0], [0])
+        S0, Q, C = ca.MX.sym("s0", 4 * m), ca.MX.sym("Q", 4 * m, K), ca.MX.sym("C", 16 * m)
+        return ca.Function(f"ground_blocks_{m}_{K}", [S0, Q, C], [acc(S0, Q, C)], ["s0", "Q", "C"], ["S"])
+
+    def _buffers(self):
+        got = getattr(self._local, "got", None)
+        if got is None:
+            buf, ev = self.fun.buffer()
+            got = self._local.got = (buf, ev, np.zeros((self.K, 4 * self.m)), np.zeros((self.K, 4 * self.m)))
+        return got
+
+    def run(self, coeffs: np.ndarray, S: np.ndarray, Q: np.ndarray) -> None:
+        """Steps with inputs ``Q`` (n x 4m, C order): row 0 of ``S`` ((n + 1) x 4m, C order)
+        holds the carried state at the start, rows 1..n receive it after each step."""
+        buf, ev, qpad, spad = self._buffers()
+        K, n = self.K, Q.shape[0]
+        buf.set_arg(2, memoryview(coeffs))
+        for j in range(0, n, K):
+            k = min(K, n - j)
+            buf.set_arg(0, memoryview(S[j]))
+            if k == K:  # whole chunks read and write the caller's arrays in place (column-major 4m x K)
+                buf.set_arg(1, memoryview(Q[j:j + K]))
+                buf.set_res(0, memoryview(S[j + 1:j + 1 + K]))
+            else:
+                qpad[:k], qpad[k:] = Q[j:], 0.0
+                buf.set_arg(1, memoryview(qpad))
+                buf.set_res(0, memoryview(spad))
+            ev()
+            if k < K:
+                S[j + 1:] = spad[:k]
+
+
+_RECURSIONS: dict = {}
+_RECURSIONS_LOCK = threading.Lock()
+
+
+def block_recursion(m: int, compiled: bool | None = None) -> BlockRecursion | None:
+    """The compiled :class:`BlockRecursion` of ``m`` blocks (built once per process and
+    kept in the compiled-code cache), or None when compiled code is not wanted
+    (``compiled=False``) or not available (no compiler: CasADi's virtual machine would be
+    slower than a NumPy filter)."""
+    want = codegen.compiler_available() is not None if compiled is None else compiled
+    if not want:
+        return None
+    K = BlockRecursion.K
+    with _RECURSIONS_LOCK:
+        if m not in _RECURSIONS:
+            fun = BlockRecursion.function(m, K)
+            h = hashlib.sha256(fun.serialize().encode())
+            h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
+            name = f"maglev_ground_{h.hexdigest()[:16]}_{m}_{K}"
+            done = codegen.compiled(fun, name, f"ground-phase recursion of {m} 2x2 blocks")
+            _RECURSIONS[m] = None if done is fun else BlockRecursion(m, done)
+        return _RECURSIONS[m]
+
+
+class HalfModalMap(HalfStepInputs):
     """The map of a :class:`~maglev_ctrl.simulation.kernel.GroundSolver` ``solver`` (same
-    ``run`` signature); ``columns`` are the input columns that can be non-zero."""
+    ``run`` and ``run_half_steps`` signatures); ``columns`` are the input columns that can
+    be non-zero; ``compiled`` as for the compiled kernel (None: when a C compiler is
+    available).
 
-    def __init__(self, solver, columns) -> None:
+    :meth:`run_half_steps` (the run loop's call) takes the 2n + 1 half-step inputs once:
+    their modal image ``P = (Vinv B) U`` is one product, and the stage weights of
+    :attr:`GroundSolver.stage_weights <maglev_ctrl.simulation.kernel.GroundSolver>` are
+    applied inside the recursion.  :meth:`run` accepts any three input sequences."""
+
+    def __init__(self, solver, columns, compiled: bool | None = None) -> None:
         mu, V, Vinv = np.asarray(solver.mu), np.asarray(solver.V), np.asarray(solver.Vinv)
         real, pos = _pairs(mu, V)
         self.cols = np.asarray(sorted(columns), dtype=int)
-        nu = solver.G.shape[1] // 3
-        gcols = np.concatenate([self.cols + k * nu for k in range(3)])
-        self.G = np.ascontiguousarray(solver.G[:, gcols])
-        self.mu_r, self.mu_p = mu[real].real.copy(), mu[pos].copy()
-        self.nr = len(real)
-        # rows: real modes (real part), then the pairs' real and imaginary parts
-        self.Vinv = np.vstack([Vinv[real].real, Vinv[pos].real, Vinv[pos].imag])
-        CV = np.asarray(solver.CV)
-        self.CV = np.hstack([CV[:, real].real, 2 * CV[:, pos].real, -2 * CV[:, pos].imag])
-        self.V = np.hstack([V[:, real].real, 2 * V[:, pos].real, -2 * V[:, pos].imag])
-        D = np.asarray(solver.D)[:, self.cols]
-        self.drows = np.flatnonzero(np.any(D != 0, axis=1))
-        self.D = np.ascontiguousarray(D[self.drows])
-        self.n_out = solver.D.shape[0]
+        nr, npair, nx = len(real), len(pos), len(mu)
+        self.nr, self.n_pairs = nr, npair
+        self.p0 = nr + nr % 2  # first row of the pairs (a zero row pads an odd number of real modes)
+        self.nz = nz = self.p0 + 2 * npair
+        self.Vinv = _rows(Vinv, real, pos, self.p0)
+        self.CV = _columns(np.asarray(solver.CV), real, pos, self.p0)
+        self.V = _columns(V, real, pos, self.p0)
+        Bt = np.zeros((solver.VB.shape[1], nz))  # (nu, nz): P^T = U^T (Vinv B)^T, rail columns only
+        Bt[self.cols] = _rows(np.asarray(solver.VB), real, pos, self.p0)[:, self.cols].T
+        self.Bt = Bt
+        self.mu_r, self.mu_p = np.r_[mu[real].real, np.zeros(nr % 2)], mu[pos].copy()
+        pad = np.zeros(nr % 2)
+        stages = [_block_coefficients(np.r_[w[real].real, pad], w[pos]) for w in solver.stage_weights]
+        self.stages = [c.reshape(-1, 4) for c in stages]
+        mu_c = _block_coefficients(self.mu_r, self.mu_p)
+        self.coeffs = np.concatenate([mu_c, *stages])  # Mu, C0, Ch, C1
+        one = _block_coefficients(np.ones(self.p0), np.ones(npair, complex))
+        self.coeffs_w = np.concatenate([mu_c, np.zeros_like(mu_c), one, np.zeros_like(mu_c)])  # z+ = Mu z + w
+        self.recursion = block_recursion(nz // 2, compiled)
+        D = np.asarray(solver.D)
+        self.drows = np.flatnonzero(np.any(D[:, self.cols] != 0, axis=1))
+        self.dcols = self.cols[np.any(D[np.ix_(self.drows, self.cols)] != 0, axis=0)]
+        self.D = np.ascontiguousarray(D[np.ix_(self.drows, self.dcols)])
+        self.n_out = D.shape[0]
         self._local = threading.local()  # work arrays per thread (a map is shared by the runs of a process)
 
-    def _work(self, n: int) -> tuple[np.ndarray, ...]:
+    def _work(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Work arrays for n steps, kept between calls: a fresh multi-megabyte array costs
         its page faults on every chunk (measured on the loaded development machine: 20 ms
         to gather the inputs of 2048 steps into a new array, 1 ms into a kept one)."""
         bufs = getattr(self._local, "bufs", None)
-        if bufs is None or bufs[0].shape[1] != n:
-            rows = len(self.Vinv)
-            bufs = (np.empty((3 * len(self.cols), n)), np.empty((self.G.shape[0], n)), np.empty((rows, n)),
-                    np.empty((rows, n + 1)))
+        if bufs is None or bufs[1].shape[0] != n + 1:
+            bufs = (np.empty((2 * n + 1, self.nz)), np.empty((n + 1, 2 * self.nz)))
             self._local.bufs = bufs
         return bufs
+
+    def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
+        """n steps with the inputs at the 2n + 1 half steps (U: nu x (2n + 1)): returns
+        (x_end, Y (n_rec x n)), Y at the start of each step."""
+        n = (U.shape[1] - 1) // 2
+        if not x0.any() and not U[self.cols].any():  # at rest without input: exactly at rest
+            return np.zeros_like(x0), np.zeros((self.n_out, n))
+        Pt, S = self._work(n)
+        np.matmul(U.T, self.Bt, out=Pt)  # row j: the modal image of the inputs at half step j
+        S[0, :self.nz], S[0, self.nz:] = self.Vinv @ x0, Pt[0]
+        Q = Pt[1:].reshape(n, 2 * self.nz)  # row k: (p_2k+1, p_2k+2)
+        if self.recursion is not None:
+            self.recursion.run(self.coeffs, S, Q)
+        else:
+            c0, ch, c1 = self.stages
+            W = _apply(c0, Pt[0:-1:2]) + _apply(ch, Pt[1::2]) + _apply(c1, Pt[2::2])
+            self._filter(W, S)
+        return self._outputs(S, U[self.dcols, 0:-1:2])
 
     def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
         """Steps with inputs U0, Uh, U1 (nu x n): returns (x_end, Y (n_rec x n)), Y at the
         start of each step (as :meth:`GroundSolver.run`; ``t0``, the time of the first
         step, does not matter to an LTI vehicle)."""
-        n, c, nc = U0.shape[1], self.cols, len(self.cols)
-        U, GU, W, Z = self._work(n)
-        for k, Uk in enumerate((U0, Uh, U1)):
-            np.take(Uk, c, axis=0, out=U[k * nc:(k + 1) * nc])
-        if not x0.any() and not U.any():  # at rest without input: exactly at rest
-            return np.zeros_like(x0), np.zeros((self.n_out, n))
-        nr, npair = self.nr, len(self.mu_p)
-        np.matmul(self.G, U, out=GU)
-        np.matmul(self.Vinv, GU, out=W)  # (nr + 2 npair, n) real
-        z0 = self.Vinv @ x0
-        Z[:, 0] = z0  # Z: modal states at the start of each step and at the end
-        for i, mu in enumerate(self.mu_r):
-            Z[i, 1:] = lfilter([1.0], [1.0, -mu], W[i], zi=[mu * z0[i]])[0]
-        Wp = W[nr:nr + npair] + 1j * W[nr + npair:]
-        zp0 = z0[nr:nr + npair] + 1j * z0[nr + npair:]
-        for i, mu in enumerate(self.mu_p):
-            zp = lfilter([1.0], [1.0, -mu], Wp[i], zi=[mu * zp0[i]])[0]
-            Z[nr + i, 1:], Z[nr + npair + i, 1:] = zp.real, zp.imag
-        Y = self.CV @ Z[:, :-1]
+        n = U0.shape[1]
+        c0, ch, c1 = self.stages
+        W = _apply(c0, U0.T @ self.Bt) + _apply(ch, Uh.T @ self.Bt) + _apply(c1, U1.T @ self.Bt)
+        _, S = self._work(n)
+        S[0, :self.nz], S[0, self.nz:] = self.Vinv @ x0, 0.0
+        if self.recursion is not None:
+            self.recursion.run(self.coeffs_w, S, np.hstack([W, np.zeros_like(W)]))
+        else:
+            self._filter(W, S)
+        return self._outputs(S, U0[self.dcols])
+
+    def _outputs(self, S: np.ndarray, Ud: np.ndarray):
+        """x_end and Y from the carried states S and the inputs the feed-through reads."""
+        n, nz = S.shape[0] - 1, self.nz
+        Y = self.CV @ S[:n, :nz].T
         if len(self.drows):
-            Y[self.drows] += self.D @ U[:nc]
-        return self.V @ Z[:, -1], Y
+            Y[self.drows] += self.D @ Ud
+        return self.V @ S[n, :nz], Y
+
+    def _filter(self, W: np.ndarray, S: np.ndarray) -> None:
+        """The recursion ``z+ = mu z + w`` (W: n x nz) without compiled code: a first-order
+        filter per real mode and one complex one per pair, into ``S[1:, :nz]``."""
+        z0, p0 = S[0, :self.nz], self.p0
+        for i, mu in enumerate(self.mu_r[:self.nr]):
+            S[1:, i] = lfilter([1.0], [1.0, -mu], W[:, i], zi=[mu * z0[i]])[0]
+        S[1:, self.nr:p0] = 0.0
+        for i, mu in enumerate(self.mu_p):
+            r = p0 + 2 * i
+            zp = lfilter([1.0], [1.0, -mu], W[:, r] + 1j * W[:, r + 1], zi=[mu * (z0[r] + 1j * z0[r + 1])])[0]
+            S[1:, r], S[1:, r + 1] = zp.real, zp.imag
+
+
+def _apply(c: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Block-diagonal coefficients ``c`` (m x 4) times every row of X (n x 2m)."""
+    a, b = X[:, 0::2], X[:, 1::2]
+    out = np.empty(X.shape)
+    out[:, 0::2], out[:, 1::2] = c[:, 0] * a + c[:, 1] * b, c[:, 2] * a + c[:, 3] * b
+    return out
+
+
+def _rows(M: np.ndarray, real: np.ndarray, pos: np.ndarray, p0: int) -> np.ndarray:
+    """The map's modal rows of a matrix with a row per mode: the real modes, a zero row
+    padding an odd count, then each pair member's real and imaginary part."""
+    out = np.zeros((p0 + 2 * len(pos), M.shape[1]))
+    out[:len(real)], out[p0::2], out[p0 + 1::2] = M[real].real, M[pos].real, M[pos].imag
+    return out
+
+
+def _columns(M: np.ndarray, real: np.ndarray, pos: np.ndarray, p0: int) -> np.ndarray:
+    """The real matrix that maps the map's modal rows to ``M @ z`` (z the full complex
+    modal state with conjugate pairs): real modes as they are, a pair member's real and
+    imaginary part with ``2 Re M`` and ``-2 Im M`` (``2 Re(M_i z_i)``)."""
+    out = np.zeros((M.shape[0], p0 + 2 * len(pos)))
+    out[:, :len(real)] = M[:, real].real
+    out[:, p0::2], out[:, p0 + 1::2] = 2 * M[:, pos].real, -2 * M[:, pos].imag
+    return out
+
+
+def _block_coefficients(w_r: np.ndarray, w_p: np.ndarray) -> np.ndarray:
+    """(c11, c12, c21, c22) of every 2x2 block of a diagonal modal weight: two real modes
+    (``w_r``, even length), then one block per pair (``w_p``, the complex product)."""
+    c = np.zeros((len(w_r) // 2 + len(w_p), 4))
+    nb = len(w_r) // 2
+    c[:nb, 0], c[:nb, 3] = w_r[0::2], w_r[1::2]
+    c[nb:, 0], c[nb:, 1], c[nb:, 2], c[nb:, 3] = w_p.real, -w_p.imag, w_p.imag, w_p.real
+    return c.ravel()
 
 
 def _pairs(mu: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -112,16 +294,16 @@ _MAPS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 def half_modal_map(solver, columns):
     """:class:`HalfModalMap` of a :class:`~maglev_ctrl.simulation.kernel.GroundSolver`
-    (built once per solver and columns); any other ground phase (the compiled step of a
-    nonlinear or delayed vehicle), or a solver whose modes are not in exact conjugate
-    pairs, is returned as it is."""
+    (built once per solver and columns, compiled as the solver's ``compiled`` says); any
+    other ground phase (the compiled step of a nonlinear or delayed vehicle), or a solver
+    whose modes are not in exact conjugate pairs, is returned as it is."""
     if not isinstance(solver, GroundSolver):
         return solver
     key = tuple(sorted(int(c) for c in columns))
     per_solver = _MAPS.setdefault(solver, {})
     if key not in per_solver:
         try:
-            per_solver[key] = HalfModalMap(solver, key)
+            per_solver[key] = HalfModalMap(solver, key, solver.compiled)
         except ValueError:
             per_solver[key] = solver
     return per_solver[key]

@@ -63,7 +63,7 @@ from .codegen import compiler_available
 from .window import SlotMaps
 
 __all__ = ["CoupledModel", "GroundSolver", "CompiledGround", "VehicleFunction", "DelayLine", "delay_capacity",
-           "rail_terms", "coupled_model", "ground_solver", "TORSION_COUPLINGS", "INTERPOLATION_POINTS"]
+           "rail_terms", "coupled_model", "ground_solver", "HalfStepInputs", "TORSION_COUPLINGS", "INTERPOLATION_POINTS"]
 
 TORSION_COUPLINGS = ("consistent", "paper")  # guideway.torsion_coupling: twist fed back to the rail, or not
 
@@ -629,7 +629,16 @@ def rail_terms(iface, modes: ModalModel, torsion_coupling: str, V, Xc, Xon, q, q
 
 
 # --------------------------------------------------------------------------- ground solver
-class GroundSolver:
+class HalfStepInputs:
+    """``run_half_steps(x0, U, t0)``: a ground phase's ``run`` with the inputs of n steps
+    given once at the 2n + 1 half steps ``t0 + j h / 2`` (U: nu x (2n + 1)), as the run
+    loop evaluates them; the inputs of step k are columns 2k, 2k + 1 and 2k + 2."""
+
+    def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
+        return self.run(x0, U[:, 0:-1:2], U[:, 1::2], U[:, 2::2], t0)
+
+
+class GroundSolver(HalfStepInputs):
     """Classical RK4 for one vehicle on rigid ground, evaluated exactly as the compiled
     step but in the vehicle's modal coordinates.
 
@@ -639,10 +648,15 @@ class GroundSolver:
     ``G0 = h/6 (B + hAB + h^2 A^2 B/2 + h^3 A^3 B/4)``,
     ``Gh = h/6 (4B + 2hAB + h^2 A^2 B/2)``, ``G1 = h B/6``.
     Diagonalising A turns the recursion into independent scalar ones, and the inputs into
-    one matrix product for all steps.
+    one matrix product for all steps.  In modal coordinates ``Vinv A^k = Lambda^k Vinv``, so
+    ``Vinv G0``, ``Vinv Gh``, ``Vinv G1`` are ``Vinv B`` (:attr:`VB`) scaled row by row by
+    the :attr:`stage_weights` ``c0, ch, c1`` (the same polynomials in ``z = h lambda``).
+    ``compiled`` is kept for the maps built on it
+    (:func:`~maglev_ctrl.simulation.ground_map.half_modal_map`): None compiles when a C
+    compiler is available, False never.
     """
 
-    def __init__(self, model: VehicleModel, h: float, rec_rows: Sequence[int]):
+    def __init__(self, model: VehicleModel, h: float, rec_rows: Sequence[int], compiled: bool | None = None):
         A, B = model.A, model.B
         C, D = model.C[list(rec_rows)], model.D[list(rec_rows)]
         lam, Vm = np.linalg.eig(A)
@@ -657,7 +671,10 @@ class GroundSolver:
         G1 = h / 6 * B
         self.G = np.hstack([G0, Gh, G1])  # real: one product with the stacked inputs
         self.V, self.Vinv, self.CV, self.D = Vm, Vinv, C @ Vm, D
-        self.h = h
+        self.h, self.compiled = h, compiled
+        self.VB = Vinv @ B
+        self.stage_weights = (h / 6 * (1 + z + z ** 2 / 2 + z ** 3 / 4), h / 6 * (4 + 2 * z + z ** 2 / 2),
+                              np.full(len(z), h / 6, complex))
 
     def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
         """Steps with inputs U0, Uh, U1 (nu x n): returns (x_end, Y (n_rec x n)) where Y is
@@ -676,7 +693,7 @@ class GroundSolver:
         return (self.V @ Znext[:, -1]).real, Y
 
 
-class CompiledGround:
+class CompiledGround(HalfStepInputs):
     """One vehicle alone on rigid ground through the compiled RK4 step of the vehicle-only
     coupled model (no girder modes): the ground phase of a nonlinear vehicle or of one
     with a delay line, where the exact LTI map of :class:`GroundSolver` does not apply.
@@ -742,7 +759,7 @@ def ground_solver(model: VehicleModel, h: float, record: tuple, delay: DelayLine
     key = (model.model_hash, h, record, delay.capacity if delay else 0, delay.tau if delay else 0.0, compiled)
     if key not in _GROUND:
         if model.magnet == "linear" and delay is None:
-            _GROUND[key] = GroundSolver(model, h, model.index(list(record), "outputs"))
+            _GROUND[key] = GroundSolver(model, h, model.index(list(record), "outputs"), compiled)
         else:
             _GROUND[key] = CompiledGround(model, h, record, delay, compiled)
     return _GROUND[key]
