@@ -98,6 +98,9 @@ _CSV_MAGIC = "maglev_ctrl irregularity profile"
 # grid.  Each grid is (5, M) float64 (5.2 MB for the default band); least recently used
 # grids are dropped beyond GRID_CACHE_SIZE.
 GRID_CACHE_SIZE = 16
+#: points per block of the fast evaluator (its work arrays of a block, about 20 of them,
+#: fit the processor's cache)
+HERMITE_BLOCK = 4096
 _GRID_CACHE: "OrderedDict[str, np.ndarray]" = OrderedDict()
 
 
@@ -593,17 +596,37 @@ class IrregularityProfile(_ProfileBase):
     def evaluate_many(self, x: Any, requests) -> dict:
         """Fast-path values ``{(channel, order): array}`` at the same positions ``x`` for
         several channels and derivative orders (0..2), sharing the grid look-up and the
-        quintic Hermite basis."""
+        quintic Hermite basis.  The points are taken in blocks of :data:`HERMITE_BLOCK`
+        (the work arrays of a block stay in the processor's cache)."""
         xa = np.asarray(x, dtype=float)
         requests = list(requests)
         if self.n_harmonics == 0:
             return {r: np.zeros(xa.shape) for r in requests}
+        want = {(_check_channel(ch), _check_order(o)) for ch, o in requests}
+        top: dict[str, int] = {}
+        for channel, order in want:
+            top[channel] = max(top.get(channel, 0), order)
+        # one gather of the rows every asked order needs (order o reads rows o..o+2)
+        grids = {channel: self._grid(channel)[:n + 3] for channel, n in top.items()}
+        flat = xa.ravel()
+        out = {r: np.empty(flat.size) for r in want}
+        for i in range(0, flat.size, HERMITE_BLOCK):
+            self._hermite_block(flat[i:i + HERMITE_BLOCK], grids, want, {r: v[i:i + HERMITE_BLOCK] for r, v in out.items()})
+        return {r: out[r].reshape(xa.shape) for r in want}
+
+    def _hermite_block(self, x: np.ndarray, grids: dict, want: set, out: dict) -> None:
+        """The quintic Hermite interpolation of :meth:`evaluate_many` for one block of points."""
         M, h = self.fast_grid()
-        u = np.mod(xa.ravel(), self.period) / h
-        j = np.floor(u).astype(np.int64)
-        t = u - j
-        j %= M
-        j1 = (j + 1) % M
+        if x.min() >= 0 and x.max() < self.period:  # already in [0, period): mod would return x itself
+            u = x / h
+        else:
+            u = np.mod(x, self.period) / h
+        jf = np.floor(u)
+        t = u - jf
+        j = jf.astype(np.int64)
+        j &= M - 1  # M is a power of two: j mod M (j = M when the position rounds up to the period)
+        j1 = j + 1
+        j1 &= M - 1
         t2 = t * t
         t3 = t2 * t
         t4 = t3 * t
@@ -614,22 +637,17 @@ class IrregularityProfile(_ProfileBase):
         H3 = 1 - H0
         H4 = h * (-4 * t3 + 7 * t4 - 3 * t5)
         H5 = h * h * (0.5 * t3 - t4 + 0.5 * t5)
-        out = {}
-        want = {(_check_channel(ch), _check_order(o)) for ch, o in requests}
-        top: dict[str, int] = {}
-        for channel, order in want:
-            top[channel] = max(top.get(channel, 0), order)
-        for channel, n in top.items():
-            # one gather of the rows every asked order needs (order o reads rows o..o+2)
-            g = self._grid(channel)[:n + 3]
+        for channel, g in grids.items():
             a, b = np.take(g, j, axis=1), np.take(g, j1, axis=1)
-            for order in range(n + 1):
-                if (channel, order) not in want:
-                    continue
-                val = H0 * a[order] + H3 * b[order] + H1 * a[order + 1] + H4 * b[order + 1] + \
-                    H2 * a[order + 2] + H5 * b[order + 2]
-                out[(channel, order)] = val.reshape(xa.shape)
-        return out
+            for order in range(len(g) - 2):
+                if (channel, order) in want:
+                    o = out[(channel, order)]
+                    np.multiply(H0, a[order], out=o)
+                    o += H3 * b[order]
+                    o += H1 * a[order + 1]
+                    o += H4 * b[order + 1]
+                    o += H2 * a[order + 2]
+                    o += H5 * b[order + 2]
 
     def _evaluate_fast(self, channel: str, x: Any, order: int) -> np.ndarray:
         return self.evaluate_many(x, [(channel, order)])[(channel, order)]

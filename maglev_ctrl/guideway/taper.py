@@ -56,7 +56,9 @@ class TaperedProfile:
 
     def evaluate_many(self, x: Any, orders: dict[str, int] | Iterable[tuple[str, int]]) -> dict:
         """Tapered values ``{(channel, order): array}`` at x; ``orders`` maps each channel to
-        the highest derivative order needed (or lists ``(channel, order)`` requests)."""
+        the highest derivative order needed (or lists ``(channel, order)`` requests).  Past
+        the ramp the weight is exactly 1 and its derivatives 0, so only the points on or
+        before the ramp are weighted."""
         x = np.asarray(x, dtype=float)
         if not isinstance(orders, dict):
             top: dict[str, int] = {}
@@ -64,18 +66,29 @@ class TaperedProfile:
                 top[ch] = max(top.get(ch, 0), int(o))
             orders = top
         r = self._raw(x, [(ch, o) for ch, n in orders.items() for o in range(n + 1)])
-        w, dw, ddw = self.weight(x)
-        if isinstance(w, float):
+        if self.length <= 0 or x.size == 0 or x.min() >= self.x0 + self.length:
             return r
+        flat = x.ravel()
+        ramp = np.flatnonzero(flat < self.x0 + self.length)
+        w, dw, ddw = self.weight(flat[ramp])
         out = {}
         for ch, n in orders.items():
-            out[(ch, 0)] = w * r[(ch, 0)]
+            r0 = r[(ch, 0)].ravel()[ramp]
+            out[(ch, 0)] = _put(r[(ch, 0)], ramp, w * r0)
             if n >= 1:
-                out[(ch, 1)] = dw * r[(ch, 0)] + w * r[(ch, 1)]
+                r1 = r[(ch, 1)].ravel()[ramp]
+                out[(ch, 1)] = _put(r[(ch, 1)], ramp, dw * r0 + w * r1)
             if n >= 2:
-                out[(ch, 2)] = ddw * r[(ch, 0)] + 2 * dw * r[(ch, 1)] + w * r[(ch, 2)]
+                out[(ch, 2)] = _put(r[(ch, 2)], ramp, ddw * r0 + 2 * dw * r1 + w * r[(ch, 2)].ravel()[ramp])
         return out
 
     def evaluate(self, channel: str, x: Any, order: int = 0) -> np.ndarray:
         """One tapered channel and derivative order at x."""
         return self.evaluate_many(x, {channel: int(order)})[(channel, int(order))]
+
+
+def _put(values: np.ndarray, index: np.ndarray, new: np.ndarray) -> np.ndarray:
+    """A copy of ``values`` with the flat positions ``index`` replaced by ``new``."""
+    out = np.array(values, dtype=float)
+    out.ravel()[index] = new
+    return out

@@ -20,7 +20,11 @@ __all__ = ["RailInputs"]
 
 class RailInputs:
     """Inputs of the vehicles starting at ``X0`` (m) and moving at ``speed`` (m/s) over
-    ``profile`` (a :class:`~maglev_ctrl.guideway.taper.TaperedProfile`)."""
+    ``profile`` (a :class:`~maglev_ctrl.guideway.taper.TaperedProfile`).
+
+    The points of the interface are grouped by the channels and orders they read (the
+    magnets' points, the sensors' points): one profile evaluation per group serves every
+    point of the group, every vehicle and every time of a call."""
 
     def __init__(self, profile: Any, iface: VehicleInterface, n_inputs: int, X0: np.ndarray, speed: float):
         self.profile = profile
@@ -29,6 +33,7 @@ class RailInputs:
         self.X0 = np.asarray(X0, float)
         self.speed = float(speed)
         self._groups = iface.rail_input_groups()
+        self._plan = _evaluation_plan(self._groups)
 
     def __call__(self, t: np.ndarray, vehicles: Sequence[int] | None = None) -> np.ndarray:
         """Inputs of the given vehicles (default all) at times ``t``: array
@@ -41,11 +46,26 @@ class RailInputs:
             return U.reshape(Nv * nu, len(t))
         Xc = self.X0[vehicles][:, None] + V * t[None, :]  # (Nv, T)
         scale = (1.0, V, V * V)  # d^n/dt^n = V^n d^n/dx^n
-        for offset, items in self._groups.items():
-            orders: dict[str, int] = {}
-            for r in items:
-                orders[r.channel] = max(orders.get(r.channel, 0), r.order)
-            vals = self.profile.evaluate_many(Xc + offset, orders)
-            for r in items:
-                U[:, r.column, :] = scale[r.order] * vals[(r.channel, r.order)]
+        for offsets, orders, items in self._plan:
+            vals = self.profile.evaluate_many(offsets[:, None, None] + Xc[None], orders)  # each (points, Nv, T)
+            for channel, order, columns in items:
+                U[:, columns, :] = scale[order] * vals[(channel, order)].swapaxes(0, 1)
         return U.reshape(Nv * nu, len(t))
+
+
+def _evaluation_plan(groups: dict) -> list[tuple[np.ndarray, dict[str, int], list[tuple[str, int, np.ndarray]]]]:
+    """The points (offsets) grouped by the (channel, order) list they read:
+    ``[(offsets, {channel: highest order}, [(channel, order, input column per offset)])]``."""
+    by_reads: dict[tuple, list] = {}
+    for offset, items in groups.items():
+        rows = sorted(items, key=lambda r: (r.channel, r.order, r.column))
+        by_reads.setdefault(tuple((r.channel, r.order) for r in rows), []).append((offset, rows))
+    plan = []
+    for reads, members in by_reads.items():
+        orders: dict[str, int] = {}
+        for ch, o in reads:
+            orders[ch] = max(orders.get(ch, 0), o)
+        items = [(ch, o, np.array([rows[k].column for _, rows in members]))
+                 for k, (ch, o) in enumerate(reads)]
+        plan.append((np.array([off for off, _ in members], float), orders, items))
+    return plan
