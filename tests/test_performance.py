@@ -1,6 +1,8 @@
 """The fast paths of a run give the numbers of the plain ones: the weighting filter's
 response against ``scipy.signal.lsim``, the shared irregularity grids against a fresh
-synthesis, the half-modal ground map against the kernel's full complex map."""
+synthesis, the half-modal ground map (compiled recursion and per-mode filters) against
+the kernel's full complex map, the grouped irregularity inputs against the analytic
+harmonic sum and against one evaluation per point."""
 
 from __future__ import annotations
 
@@ -12,8 +14,11 @@ from maglev_ctrl.analysis import comfort
 from maglev_ctrl.config.params import default_params
 from maglev_ctrl.config.scenario import load_scenario
 from maglev_ctrl.guideway import irregularity as irr
+from maglev_ctrl.guideway.taper import TaperedProfile
+from maglev_ctrl.simulation.codegen import compiler_available
 from maglev_ctrl.simulation.ground_map import HalfModalMap, half_modal_map
-from maglev_ctrl.simulation.kernel import ground_solver
+from maglev_ctrl.simulation.kernel import GroundSolver, ground_solver
+from maglev_ctrl.simulation.simulate import Simulation
 from maglev_ctrl.simulation.plan import record_names
 from maglev_ctrl.vehicle.model import build_vehicle
 
@@ -53,27 +58,62 @@ def test_grid_cache_is_keyed_by_content():
 
 
 def test_fast_evaluation_matches_the_exact_sum():
-    """The fast evaluator (shared gathers) against the analytic harmonic sum: 1e-8 of the
-    channel's largest value for the value and both derivatives."""
+    """The fast evaluator (shared gathers, blocks of points) against the analytic harmonic
+    sum: 1e-8 of the channel's largest value for the value and both derivatives, also
+    before x = 0 and across the period (where positions are reduced modulo the period)."""
     p = irr.IrregularityProfile.synthesize(default_params(), "normal", 1)
-    x = np.linspace(0.0, 400.0, 20001)
+    x = np.r_[np.linspace(-60.0, 400.0, 20001), p.period + np.linspace(-30.0, 30.0, 3001)]
     got = p.evaluate_many(x, [("vertical_right", o) for o in range(3)])
     for o in range(3):
         ref = p.evaluate("vertical_right", x, o)
         assert np.abs(got[("vertical_right", o)] - ref).max() < 1e-8 * np.abs(ref).max()
 
 
-def test_half_modal_map_is_the_full_map():
-    """The ground map over one chunk with real inputs, from a non-zero state: state and
-    recorded outputs equal the kernel's full complex map to 1e-11 of their size; a chunk
-    at rest without input stays exactly at rest."""
+def test_compiled_and_numpy_evaluators_agree(monkeypatch):
+    """The compiled Hermite evaluator and the NumPy one (blocks of points) give the same
+    values bit for bit (the same terms in the same order), for several channels and all
+    orders, on points before 0, inside the period and across it, with a partial last
+    compiled call."""
+    if compiler_available() is None:
+        pytest.skip("no C compiler")
+    p = irr.IrregularityProfile.synthesize(default_params(), "normal", 5)
+    x = np.r_[np.linspace(-40.0, 900.0, 10001), p.period + np.linspace(-5.0, 5.0, 777)]
+    req = [(ch, o) for ch in ("vertical_left", "lateral_right") for o in range(3)]
+    fast = p.evaluate_many(x, req)
+    monkeypatch.setattr(irr, "compiled_hermite", lambda tops, M: None)
+    slow = p.evaluate_many(x, req)
+    for r in req:
+        assert np.array_equal(fast[r], slow[r]), r
+
+
+def _ground(compiled):
     sc = load_scenario()
     model = build_vehicle(default_params(), "3d")
     rec = tuple(record_names(model, sc.vehicle_channels))
-    full = ground_solver(model, sc.dt_s, rec)
+    full = GroundSolver(model, sc.dt_s, model.index(list(rec), "outputs"))
     cols = sorted({r.column for r in model.interface.rail_inputs})
-    fast = half_modal_map(full, cols)
-    assert isinstance(fast, HalfModalMap)
+    if compiled and compiler_available() is None:
+        pytest.skip("no C compiler")
+    return model, full, cols, HalfModalMap(full, cols, compiled)
+
+
+def test_stage_weights_are_the_modal_input_matrices():
+    """Vinv G0, Vinv Gh, Vinv G1 (the RK4 input matrices in modal coordinates) are Vinv B
+    scaled row by row by the stage weights, to 1e-12 of their size."""
+    model, full, _, _ = _ground(False)
+    nu = model.n_inputs
+    for k, c in enumerate(full.stage_weights):
+        VG = full.Vinv @ full.G[:, k * nu:(k + 1) * nu]
+        assert np.abs(c[:, None] * full.VB - VG).max() < 1e-12 * np.abs(VG).max()
+
+
+@pytest.mark.parametrize("compiled", [None, False])
+def test_half_modal_map_is_the_full_map(compiled):
+    """The ground map over one chunk with real inputs, from a non-zero state: state and
+    recorded outputs equal the kernel's full complex map to 1e-11 of their size; a chunk
+    at rest without input stays exactly at rest."""
+    model, full, cols, fast = _ground(compiled)
+    assert fast.recursion is None if compiled is False else fast.recursion is not None
     rng = np.random.default_rng(0)
     n = 600
     U = np.zeros((3, model.n_inputs, n))
@@ -85,6 +125,89 @@ def test_half_modal_map_is_the_full_map():
     assert np.abs(Yb - Ya).max() < 1e-11 * np.abs(Ya).max()
     x_rest, Y_rest = fast.run(np.zeros(model.n_states), *np.zeros((3, model.n_inputs, n)))
     assert not x_rest.any() and not Y_rest.any() and Y_rest.shape == Ya.shape
+
+
+@pytest.mark.parametrize("compiled", [None, False])
+@pytest.mark.parametrize("n", [1, 63, 64, 65, 700])
+def test_half_step_map_is_the_full_map(compiled, n):
+    """The run loop's call: n steps from the 2n + 1 half-step inputs (whole and partial
+    compiled chunks) against the full complex map with the same inputs: 1e-12 of the size
+    of the end state and of the recorded outputs."""
+    model, full, cols, fast = _ground(compiled)
+    rng = np.random.default_rng(n)
+    U = np.zeros((model.n_inputs, 2 * n + 1))
+    U[cols] = 1e-3 * rng.standard_normal((len(cols), 2 * n + 1))
+    x0 = 1e-3 * rng.standard_normal(model.n_states)
+    xa, Ya = full.run(x0, U[:, 0:-1:2], U[:, 1::2], U[:, 2::2])
+    xb, Yb = fast.run_half_steps(x0, U)
+    assert Yb.shape == Ya.shape
+    assert np.abs(xb - xa).max() < 1e-12 * np.abs(xa).max()
+    assert np.abs(Yb - Ya).max() < 1e-12 * np.abs(Ya).max()
+
+
+def _base_inputs():
+    return Simulation(load_scenario().replace(grade="normal"))
+
+
+def test_grouped_inputs_are_the_exact_profile():
+    """Every rail input of a run (the fade-in ramp included) against the analytic harmonic
+    sum of its channel, order and point, faded in by the same weight: within the fast
+    path's error, 1e-8 of the largest input of that order."""
+    sim = _base_inputs()
+    V, prof = sim.sc.speed, sim.profile
+    t = np.linspace(0.0, 0.6, 241)
+    U = sim.inputs(t, [0])
+    exact = TaperedProfile(_Exact(prof.profile), prof.x0, prof.length)
+    worst = {o: 0.0 for o in range(3)}
+    size = {o: 0.0 for o in range(3)}
+    for r in sim.iface.rail_inputs:
+        ref = V ** r.order * exact.evaluate(r.channel, sim.X0[0] + V * t + r.offset, r.order)
+        worst[r.order] = max(worst[r.order], np.abs(U[r.column] - ref).max())
+        size[r.order] = max(size[r.order], np.abs(ref).max())
+    for o in range(3):
+        assert size[o] > 0 and worst[o] < 1e-8 * size[o], o
+
+
+class _Exact:
+    """A profile evaluated only by the analytic sum (no fast path)."""
+
+    def __init__(self, profile):
+        self.profile = profile
+
+    def evaluate(self, channel, x, order=0):
+        return self.profile.evaluate(channel, x, order, method="exact")
+
+
+def test_grouped_inputs_are_one_evaluation_per_point():
+    """The grouped evaluation (all points of a group, blocks of points) gives bit for bit
+    the inputs of one profile evaluation per interface point."""
+    sim = _base_inputs()
+    V = sim.sc.speed
+    t = 0.5 * sim.sc.dt_s * np.arange(9001)
+    U = sim.inputs(t, [0])
+    Xc = sim.X0[0] + V * t
+    for offset, items in sim.iface.rail_input_groups().items():
+        orders = {}
+        for r in items:
+            orders[r.channel] = max(orders.get(r.channel, 0), r.order)
+        vals = sim.profile.evaluate_many(Xc + offset, orders)
+        for r in items:
+            assert np.array_equal(U[r.column], V ** r.order * vals[(r.channel, r.order)])
+
+
+def test_taper_weights_only_the_ramp():
+    """The fade-in applied to the points on the ramp only equals the Leibniz rule with the
+    weight evaluated at every point (weight 1, derivatives 0 past the ramp): bit for bit."""
+    p = irr.IrregularityProfile.synthesize(default_params(), "normal", 2)
+    tp = TaperedProfile(p, 10.0, 30.0)
+    x = np.linspace(0.0, 80.0, 5001).reshape(3, -1)
+    got = tp.evaluate_many(x, {"vertical_left": 2})
+    r = p.evaluate_many(x, [("vertical_left", o) for o in range(3)])
+    w, dw, ddw = tp.weight(x)
+    r0, r1, r2 = (r[("vertical_left", o)] for o in range(3))
+    assert np.array_equal(got[("vertical_left", 0)], w * r0)
+    assert np.array_equal(got[("vertical_left", 1)], dw * r0 + w * r1)
+    assert np.array_equal(got[("vertical_left", 2)], ddw * r0 + 2 * dw * r1 + w * r2)
 
 
 def test_single_blas_thread_limits_and_restores():

@@ -51,6 +51,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..config.params import ParameterError, Params
+from .hermite import compiled_hermite
 
 __all__ = [
     "CHANNELS",
@@ -596,8 +597,10 @@ class IrregularityProfile(_ProfileBase):
     def evaluate_many(self, x: Any, requests) -> dict:
         """Fast-path values ``{(channel, order): array}`` at the same positions ``x`` for
         several channels and derivative orders (0..2), sharing the grid look-up and the
-        quintic Hermite basis.  The points are taken in blocks of :data:`HERMITE_BLOCK`
-        (the work arrays of a block stay in the processor's cache)."""
+        quintic Hermite basis: in compiled code when a C compiler is available
+        (:mod:`~maglev_ctrl.guideway.hermite`, the same values bit for bit), else with NumPy
+        in blocks of :data:`HERMITE_BLOCK` points (the work arrays of a block stay in the
+        processor's cache)."""
         xa = np.asarray(x, dtype=float)
         requests = list(requests)
         if self.n_harmonics == 0:
@@ -606,9 +609,16 @@ class IrregularityProfile(_ProfileBase):
         top: dict[str, int] = {}
         for channel, order in want:
             top[channel] = max(top.get(channel, 0), order)
+        flat = xa.ravel()
+        M, h = self.fast_grid()
+        fast = compiled_hermite(tuple(top.values()), M) if flat.size else None
+        if fast is not None:
+            inside = flat.min() >= 0 and flat.max() < self.period  # mod would return these points unchanged
+            vals = fast.evaluate(flat if inside else np.mod(flat, self.period), [self._grid(ch) for ch in top], h)
+            rows = [(ch, o) for ch, n in top.items() for o in range(n + 1)]
+            return {r: vals[rows.index(r)].reshape(xa.shape) for r in want}
         # one gather of the rows every asked order needs (order o reads rows o..o+2)
         grids = {channel: self._grid(channel)[:n + 3] for channel, n in top.items()}
-        flat = xa.ravel()
         out = {r: np.empty(flat.size) for r in want}
         for i in range(0, flat.size, HERMITE_BLOCK):
             self._hermite_block(flat[i:i + HERMITE_BLOCK], grids, want, {r: v[i:i + HERMITE_BLOCK] for r, v in out.items()})

@@ -187,10 +187,14 @@ class HalfModalMap(HalfStepInputs):
         """n steps with the inputs at the 2n + 1 half steps (U: nu x (2n + 1)): returns
         (x_end, Y (n_rec x n)), Y at the start of each step."""
         n = (U.shape[1] - 1) // 2
-        if not x0.any() and not U[self.cols].any():  # at rest without input: exactly at rest
+        driven = U.any()  # a smooth track gives zero inputs
+        if not driven and not x0.any():  # at rest without input: exactly at rest
             return np.zeros_like(x0), np.zeros((self.n_out, n))
         Pt, S = self._work(n)
-        np.matmul(U.T, self.Bt, out=Pt)  # row j: the modal image of the inputs at half step j
+        if driven:
+            np.matmul(U.T, self.Bt, out=Pt)  # row j: the modal image of the inputs at half step j
+        else:
+            Pt.fill(0.0)
         S[0, :self.nz], S[0, self.nz:] = self.Vinv @ x0, Pt[0]
         Q = Pt[1:].reshape(n, 2 * self.nz)  # row k: (p_2k+1, p_2k+2)
         if self.recursion is not None:
