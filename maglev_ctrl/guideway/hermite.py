@@ -63,10 +63,12 @@ class CompiledHermite:
         H3 = 1 - H0
         H4 = h * (-4 * t3 + 7 * t4 - 3 * t5)
         H5 = h * h * (0.5 * t3 - t4 + 0.5 * t5)
+        rows = max(tops) + 3
+        ja, jb = [j + r * M for r in range(rows)], [j1 + r * M for r in range(rows)]  # row r of a grid
         outs = []
         for g, n in zip(grids, tops):
-            a = [g[j + r * M] for r in range(n + 3)]
-            b = [g[j1 + r * M] for r in range(n + 3)]
+            a = [g[ja[r]] for r in range(n + 3)]
+            b = [g[jb[r]] for r in range(n + 3)]
             for o in range(n + 1):
                 outs.append(H0 * a[o] + H3 * b[o] + H1 * a[o + 1] + H4 * b[o + 1] + H2 * a[o + 2] + H5 * b[o + 2])
         name = "hermite_" + "".join(map(str, tops)) + f"_{M}_{K}"
