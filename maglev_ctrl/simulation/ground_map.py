@@ -174,14 +174,15 @@ class HalfModalMap(HalfStepInputs):
         self._local = threading.local()  # work arrays per thread (a map is shared by the runs of a process)
 
     def _work(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Work arrays for n steps, kept between calls: a fresh multi-megabyte array costs
-        its page faults on every chunk (measured on the loaded development machine: 20 ms
-        to gather the inputs of 2048 steps into a new array, 1 ms into a kept one)."""
+        """Work arrays for n steps (leading rows of arrays kept between calls and grown
+        when needed): a fresh multi-megabyte array costs its page faults on every chunk
+        (measured on the loaded development machine: 20 ms to gather the inputs of 2048
+        steps into a new array, 1 ms into a kept one)."""
         bufs = getattr(self._local, "bufs", None)
-        if bufs is None or bufs[1].shape[0] != n + 1:
+        if bufs is None or bufs[1].shape[0] < n + 1:
             bufs = (np.empty((2 * n + 1, self.nz)), np.empty((n + 1, 2 * self.nz)))
             self._local.bufs = bufs
-        return bufs
+        return bufs[0][:2 * n + 1], bufs[1][:n + 1]
 
     def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
         """n steps with the inputs at the 2n + 1 half steps (U: nu x (2n + 1)): returns
