@@ -12,7 +12,9 @@ h^2).  :class:`CompiledHermite` is that formula, term for term in the same order
 NumPy evaluator (so the values agree bit for bit), as a CasADi function of :data:`POINTS`
 points whose grid arguments are read through CasADi's buffer interface (the multi-megabyte
 grids are not copied); one function per list of channel orders and grid size M, compiled
-through the verified cache of :mod:`maglev_ctrl.simulation.codegen`.
+through the verified cache of :mod:`maglev_ctrl.simulation.codegen`.  It is used whenever
+a C compiler is available, whatever a run's ``compiled`` choice for its kernel (the values
+do not depend on it).
 """
 
 from __future__ import annotations

@@ -6,15 +6,17 @@ the exact RK4 map in the modal coordinates of its (real) state matrix,
 conjugate pairs with conjugate eigenvectors, and the inputs are real, so the modal
 coordinates of a pair stay conjugate: the state ``x = V z`` is the sum over the real modes
 plus twice the real part over one member of each pair.  :class:`HalfModalMap` evaluates
-exactly that map from the solver's public matrices (``mu``, ``G``, ``V``, ``Vinv``,
-``CV``, ``D``) in real arithmetic, with about half the products of the full complex map:
+exactly that map from the solver's public matrices (``mu``, ``VB = Vinv B``, the stage
+weights, ``V``, ``Vinv``, ``CV``, ``D``) in real arithmetic, with about half the products
+of the full complex map:
 
 * the modal rows are the real modes two by two (a zero row pads an odd count) and, for
   each pair, the real and imaginary part of one member, so the recursion is a set of
   independent 2x2 blocks: ``diag(mu_a, mu_b)`` for two real modes, the rotation
   ``[[Re mu, -Im mu], [Im mu, Re mu]]`` for a pair (the complex product written out);
-* the modal inputs are one product ``(Vinv G) U`` with the input columns that a rail
-  input drives (the others are always zero);
+* the run loop's inputs at the 2n + 1 half steps of n steps enter through one product
+  ``(Vinv B) U`` (the rail-driven input columns; a smooth track skips it), and the RK4
+  stage weights ``Vinv G = diag(c) Vinv B`` are applied block by block in the recursion;
 * the recursion of all blocks runs in compiled code (:class:`BlockRecursion`, chunks of
   :data:`BlockRecursion.K` steps through CasADi's buffer interface, no argument
   conversion), or, without a compiler, as one first-order filter per mode;
