@@ -24,11 +24,50 @@ if TYPE_CHECKING:  # pragma: no cover
     from .girder_output import GirderOutputs
     from .plan import RunPlan
 
-__all__ = ["Recorder", "summarize", "assemble_result"]
+__all__ = ["Recorder", "Extremes", "summarize", "assemble_result"]
+
+
+class Extremes:
+    """Running largest and smallest value of a block of channels (one row each) and the
+    times of their first occurrence, updated with one reduction per block and chunk."""
+
+    def __init__(self, names: list[str], h: float):
+        self.names, self.h = list(names), h
+        n = len(self.names)
+        self.hi, self.lo = np.full(n, -np.inf), np.full(n, np.inf)
+        self.t_hi, self.t_lo = np.zeros(n), np.zeros(n)
+        self._rows = np.arange(n)
+
+    def update(self, values: np.ndarray, n0: int, at: np.ndarray | None = None) -> None:
+        """The values at steps n0, n0 + 1, ... of the rows ``at`` (default: all), one row of
+        ``values`` each (a larger value replaces the maximum, an equal one keeps the earlier
+        time; NaN never does)."""
+        at = self._rows if at is None else at
+        i_max, i_min = values.argmax(axis=1), values.argmin(axis=1)
+        local = np.arange(len(at))
+        v_max, v_min = values[local, i_max], values[local, i_min]
+        up, down = v_max > self.hi[at], v_min < self.lo[at]
+        self.hi[at[up]], self.t_hi[at[up]] = v_max[up], (n0 + i_max[up]) * self.h
+        self.lo[at[down]], self.t_lo[at[down]] = v_min[down], (n0 + i_min[down]) * self.h
+
+    def constant(self, value: float, n0: int) -> None:
+        """Every row at ``value`` from step n0 on (a girder at rest)."""
+        up, down = value > self.hi, value < self.lo
+        self.hi[up], self.t_hi[up] = value, n0 * self.h
+        self.lo[down], self.t_lo[down] = value, n0 * self.h
+
+    def items(self):
+        """``(name, [max, min, t_max, t_min])`` of every row, in the row order."""
+        for r, name in enumerate(self.names):
+            yield name, [self.hi[r], self.lo[r], self.t_hi[r], self.t_lo[r]]
 
 
 class Recorder:
-    """Stored histories and extremes of one run (vehicles x recorded outputs, girder channels)."""
+    """Stored histories and extremes of one run (vehicles x recorded outputs, girder channels).
+
+    The extremes are kept per block of channels (a vehicle's recorded outputs, every girder
+    channel, each channel tracked on its own) in arrays; :attr:`stats` lists them by name in
+    the order the blocks were first fed."""
 
     def __init__(self, plan: "RunPlan", girder_maps: dict[str, tuple[str, np.ndarray]]):
         self.plan = plan
@@ -40,28 +79,39 @@ class Recorder:
         # each girder channel's history is a row of its group's block (channel order kept)
         rows = {name: block[r] for *_, names, block in self._groups for r, name in enumerate(names)}
         self.girder = {name: rows[name] for name in girder_maps}
-        self._girder_tracked = False
-        self.stats: dict[str, list] = {}  # name -> [max, min, t_max, t_min]
+        self._vehicle_ext = [Extremes([f"vehicle{i + 1}.{name}" for name in plan.record], self.h)
+                             for i in range(plan.sc.n_vehicles)]
+        self._girder_ext = Extremes(list(girder_maps), self.h)
+        position = {name: r for r, name in enumerate(girder_maps)}
+        self._group_rows = [np.array([position[n] for n in names], dtype=int) for *_, names, _ in self._groups]
+        self._order: list[Extremes] = []  # the blocks in the order they were first fed
+        self._named: dict[str, Extremes] = {}
         self.magnets = MagnetTracker(plan)  # validity figure, saturation, contact events
+
+    def _fed(self, block: Extremes) -> Extremes:
+        if not any(b is block for b in self._order):
+            self._order.append(block)
+        return block
+
+    @property
+    def stats(self) -> dict[str, list]:
+        """``{channel: [max, min, t_max, t_min]}`` of every tracked channel."""
+        return {name: v for block in self._order for name, v in block.items()}
 
     def track(self, name: str, values: np.ndarray, n0: int) -> None:
         """Update the extremes of a channel with the values of steps n0, n0 + 1, ..."""
         if values.size == 0:
             return
-        i_max, i_min = int(np.argmax(values)), int(np.argmin(values))
-        cur = self.stats.get(name)
-        if cur is None:
-            self.stats[name] = cur = [-np.inf, np.inf, 0.0, 0.0]
-        if values[i_max] > cur[0]:
-            cur[0], cur[2] = values[i_max], (n0 + i_max) * self.h
-        if values[i_min] < cur[1]:
-            cur[1], cur[3] = values[i_min], (n0 + i_min) * self.h
+        if name not in self._named:
+            self._named[name] = Extremes([name], self.h)
+        self._fed(self._named[name]).update(np.reshape(values, (1, -1)), n0)
 
-    def _keep(self, n0: int, n1: int) -> tuple[np.ndarray, np.ndarray]:
-        """(local indices, stored indices) of the steps n0..n1-1 that are kept."""
+    def _keep(self, n0: int, n1: int) -> tuple[slice, slice]:
+        """(local, stored) slices of the steps n0..n1-1 that are kept."""
         first = ((n0 + self.every - 1) // self.every) * self.every
-        loc = np.arange(first - n0, n1 - n0, self.every)
-        return loc, (n0 + loc) // self.every
+        n = max(0, (n1 - first + self.every - 1) // self.every)
+        return slice(first - n0, first - n0 + n * self.every, self.every), slice(first // self.every,
+                                                                                first // self.every + n)
 
     def store_vehicle(self, i: int, n0: int, Y: np.ndarray) -> None:
         """Outputs of vehicle i at steps n0, n0 + 1, ...: the rows of ``plan.record`` (stored
@@ -70,28 +120,17 @@ class Recorder:
         n_rec = len(self.plan.record)
         self.magnets.store(i, n0, Y)
         Y = Y[:n_rec]
-        for r, name in enumerate(self.plan.record):
-            self.track(f"vehicle{i + 1}.{name}", Y[r], n0)
+        if Y.shape[1] == 0:
+            return
+        if n_rec:
+            self._fed(self._vehicle_ext[i]).update(Y, n0)
         loc, idx = self._keep(n0, n0 + Y.shape[1])
         self.vehicle[i][:, idx] = Y[:, loc]
 
-    def track_rows(self, names: list[str], values: np.ndarray, n0: int) -> None:
-        """:meth:`track` for several channels at once (one row of ``values`` each)."""
-        if values.shape[1] == 0:
-            return
-        i_max, i_min = values.argmax(axis=1), values.argmin(axis=1)
-        rows = np.arange(len(names))
-        v_max, v_min = values[rows, i_max], values[rows, i_min]
-        for r, name in enumerate(names):
-            cur = self.stats[name]
-            if v_max[r] > cur[0]:
-                cur[0], cur[2] = v_max[r], (n0 + int(i_max[r])) * self.h
-            if v_min[r] < cur[1]:
-                cur[1], cur[3] = v_min[r], (n0 + int(i_min[r])) * self.h
-
     def _girder_groups(self, n_keep: int) -> list[tuple[str, np.ndarray, np.ndarray, list[str], np.ndarray]]:
         """The girder channels grouped by source and by the units whose modes they read:
-        ``(source, mode indices, rows on those modes, names, stored histories)``."""
+        ``(source, mode indices, rows on those modes, names, stored histories)``; the mode
+        indices are those where a row of the group is not zero."""
         span = np.array([m.span for m in self.plan.modes.modes]) if self.plan.modes is not None else np.zeros(0)
         groups: dict[tuple, list[str]] = {}
         for name, (src, row) in self.maps.items():
@@ -99,25 +138,33 @@ class Recorder:
         out = []
         for (src, units), names in groups.items():
             idx = np.flatnonzero(np.isin(span, units))
-            out.append((src, idx, np.array([self.maps[n][1][idx] for n in names]), names,
-                        np.zeros((len(names), n_keep))))
+            rows = np.array([self.maps[n][1][idx] for n in names]).reshape(len(names), len(idx))
+            used = np.flatnonzero(np.any(rows != 0, axis=0))
+            out.append((src, idx[used], rows[:, used], names, np.zeros((len(names), n_keep))))
         return out
 
     def store_girder(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
         """Girder channels from the modal histories q, q'' (modes x steps) from step n0."""
-        if Q.shape[1] == 0:
+        n = Q.shape[1]
+        if n == 0 or not self.maps:
             return
-        if not self._girder_tracked:  # the channels' extremes, in the channel order
-            for name in self.maps:
-                self.stats.setdefault(name, [-np.inf, np.inf, 0.0, 0.0])
-            self._girder_tracked = True
-        loc, idx = self._keep(n0, n0 + Q.shape[1])
-        for src, modes, rows, names, block in self._groups:
-            # an explicit sum over the modes in index order (the other modes' rows are zero):
+        ext = self._fed(self._girder_ext)
+        loc, idx = self._keep(n0, n0 + n)
+        for (src, modes, rows, names, block), at in zip(self._groups, self._group_rows):
+            X = Q if src == "q" else QDD
+            # an explicit sum over the modes in index order (the skipped terms are zero):
             # each sample independent of how many are computed at once
-            vals = (rows[:, :, None] * (Q if src == "q" else QDD)[modes][None, :, :]).sum(axis=1)
-            self.track_rows(names, vals, n0)
+            vals = np.zeros((len(names), n))
+            for j, m in enumerate(modes):
+                vals += rows[:, j:j + 1] * X[m]
+            ext.update(vals, n0, at)
             block[:, idx] = vals[:, loc]
+
+    def girder_at_rest(self, n0: int, n: int) -> None:
+        """The girder channels are zero at steps n0 .. n0 + n - 1 (modes at rest): the stored
+        histories already are; only the extremes see them."""
+        if n > 0 and self.maps:
+            self._fed(self._girder_ext).constant(0.0, n0)
 
 
 def _extreme_message(name: str, what: str, gap: float, t: float, plan: "RunPlan") -> str:

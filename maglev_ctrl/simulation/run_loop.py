@@ -155,7 +155,9 @@ class FixedStepLoop:
             return
         h, modes = self.plan.sc.dt_s, self.plan.modes
         tau = np.arange(n1 - self.n_girder) * h
-        if self.plan.n_modes:
+        if self.plan.n_modes and not (self.q.any() or self.qd.any()):
+            self.rec.girder_at_rest(self.n_girder, len(tau))  # exactly at rest: stays so
+        elif self.plan.n_modes:
             Q, _, QDD = modes.free_vibration(self.q, self.qd, tau)
             self.rec.store_girder(self.n_girder, Q, QDD)
             self.q, self.qd, _ = modes.free_vibration(self.q, self.qd, len(tau) * h)
