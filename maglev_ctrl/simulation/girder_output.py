@@ -14,7 +14,7 @@ from typing import Sequence
 import numpy as np
 
 from ..guideway.layout import Layout
-from ..guideway.modal import ModalModel, on_unit
+from ..guideway.modal import SECTION_COMPONENT, ModalModel, on_unit
 from ..vehicle.interface import VehicleInterface
 from .channels import GIRDER_QUANTITIES, point_label
 from .timeline import Timeline
@@ -36,6 +36,7 @@ class GirderOutputs:
         self.layout, self.modes = layout, modes
         self.fractions = tuple(fractions)
         self.twist_base = float(twist_base)
+        self._rows: dict | None = None
 
     def check_points(self) -> list[tuple[int, str, float, tuple[str, ...]]]:
         """``(unit, label, local position, quantities)`` of the design-code check points: the
@@ -64,6 +65,31 @@ class GirderOutputs:
         return [(s, f, float(self.layout.span_starts[s] + f * unit.length) - float(self.layout.span_starts[s]))
                 for s, unit in enumerate(self.layout.spans) for f in self.fractions]
 
+    def _recovery(self) -> dict[tuple[int, str], tuple[int, dict[float, np.ndarray]]]:
+        """``{(unit, quantity): (time derivative, {local position: row})}`` of every recorded
+        and check point, computed once, one :meth:`~.ModalModel.recovery_rows` call per unit
+        and quantity for all its points."""
+        if self._rows is None:
+            present = {m.family for m in self.modes.modes}
+            recorded = [qn for families, quantities in _GROUPS if present.intersection(families) for qn in quantities]
+            asked: dict[tuple[int, str], list[float]] = {}
+            for s, _, xi in self.points():
+                for qn in dict.fromkeys(recorded + ["deflection", "bending_moment"]):  # and the static ones
+                    asked.setdefault((s, qn), []).append(xi)
+            for s, _, xi, quantities in self.check_points():
+                for qn in quantities:
+                    asked.setdefault((s, qn), []).append(xi)
+            self._rows = {}
+            for (s, qn), xis in asked.items():
+                xis = list(dict.fromkeys(xis))
+                dt, rows = self.modes.recovery_rows(s, xis, qn)
+                self._rows[(s, qn)] = (dt, dict(zip(xis, rows)))
+        return self._rows
+
+    def _row(self, s: int, xi: float, quantity: str) -> tuple[int, np.ndarray]:
+        dt, rows = self._recovery()[(s, quantity)]
+        return dt, rows[xi]
+
     def maps(self) -> dict[str, tuple[str, np.ndarray]]:
         """``{channel: (source, row)}``: the row turns the flat ``q`` (source ``"q"``) or
         ``q''`` (``"qdd"``) into the channel."""
@@ -77,12 +103,12 @@ class GirderOutputs:
                 if not present.intersection(families):
                     continue
                 for qn in quantities:
-                    dt, rows = self.modes.recovery_rows(s, [xi], qn)
-                    out[base + qn] = ("qdd" if dt == 2 else "q", rows[0])
+                    dt, row = self._row(s, xi, qn)
+                    out[base + qn] = ("qdd" if dt == 2 else "q", row)
         for s, label, xi, quantities in self.check_points():
             for qn in quantities:
-                dt, rows = self.modes.recovery_rows(s, [xi], qn)
-                out[f"span{s + 1}.{label}.{qn}"] = ("qdd" if dt == 2 else "q", rows[0])
+                dt, row = self._row(s, xi, qn)
+                out[f"span{s + 1}.{label}.{qn}"] = ("qdd" if dt == 2 else "q", row)
         return out
 
     def static(self, t: np.ndarray, timeline: Timeline, iface: VehicleInterface) -> dict[str, np.ndarray]:
@@ -104,19 +130,61 @@ class GirderOutputs:
         for s, base, xi, moment in static_points:  # the channel order
             for name in ("static_deflection", "static_bending_moment")[:2 if moment else 1]:
                 out[base + name] = np.zeros(len(t))
+        loads = [(x0 + xo, w) for x0 in timeline.X0 for xo, w in zip(offs, W)]
         for unit in range(self.modes.n_units):
             win = GirderWindow(self.modes, unit, 1)
-            start, length = float(self.modes.starts[unit]), float(self.modes.lengths[unit])
-            qs = np.zeros((len(tt), win.sub.n_modes))
-            for x0 in timeline.X0:
-                for xo, w in zip(offs, W):
-                    x = x0 + xo + timeline.speed * tt
-                    load = on_unit(x, start, length).astype(bool)
-                    qs[load] += win.sub.static_histories(x[load][:, None], [w])
+            qs = _static_coordinates(win.sub, loads, timeline.speed * tt, float(self.modes.starts[unit]),
+                                     float(self.modes.lengths[unit]))
             for s, base, xi, moment in (pt for pt in static_points if pt[0] == unit):
                 for name, qn in (("static_deflection", "deflection"), ("static_bending_moment", "bending_moment"))[
                         :2 if moment else 1]:
                     # an explicit row sum: each sample independent of how many are computed
-                    out[base + name][on] = (qs * self.modes.recovery_rows(s, [xi], qn)[1][0][win.index]).sum(axis=1)
+                    out[base + name][on] = (qs * self._row(s, xi, qn)[1][win.index]).sum(axis=1)
         return out
 
+
+STATIC_BATCH = 1 << 15  # load positions evaluated at once by the quasi-static reference (bounds its memory)
+
+
+def _static_coordinates(sub: ModalModel, loads: list[tuple[float, float]], travel: np.ndarray, start: float,
+                        length: float) -> np.ndarray:
+    """The quasi-static modal coordinates of the one-unit model ``sub`` (steps x modes) under
+    the loads ``(position at travel 0, force)`` at ``position + travel``, each while it is on
+    the unit: the sum over the loads, in their order, of
+    :meth:`~.ModalModel.static_histories` of each.  Only the modes with a vertical section
+    shape take a vertical load (the others stay zero); their shapes are evaluated for many
+    loads at once (in batches of :data:`STATIC_BATCH` positions, loads of one force
+    together)."""
+    qs = np.zeros((len(travel), sub.n_modes))
+    loaded = tuple(f for f in sub.families if SECTION_COMPONENT.get(f, 0) == 0)
+    cols = np.array([m.index for m in sub.modes if m.family in loaded], dtype=int)
+    if not len(cols):
+        return qs
+    vert = ModalModel(sub.units, sub.starts, loaded)
+    pending: list[tuple[np.ndarray, np.ndarray, float]] = []  # (steps, positions, force) of each load
+
+    def flush() -> None:
+        parts: list = [None] * len(pending)
+        for w in dict.fromkeys(w for *_, w in pending):  # one evaluation per force value
+            ids = [i for i, (*_, wi) in enumerate(pending) if wi == w]
+            q = vert.static_histories(np.concatenate([pending[i][1] for i in ids])[:, None], [w])
+            for i, qi in zip(ids, np.split(q, np.cumsum([len(pending[i][0]) for i in ids])[:-1])):
+                parts[i] = qi
+        for (k, *_), qi in zip(pending, parts):  # load by load, in the loads' order
+            sel = np.ix_(k, cols)
+            qs[sel] += qi
+        pending.clear()
+
+    n_pending = 0
+    for x0, w in loads:
+        x = x0 + travel
+        k = np.flatnonzero(on_unit(x, start, length))
+        if len(k):
+            pending.append((k, x[k], w))
+            n_pending += len(k)
+        if n_pending >= STATIC_BATCH:
+            flush()
+            n_pending = 0
+    if pending:
+        flush()
+    return qs
