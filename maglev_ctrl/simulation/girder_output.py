@@ -9,6 +9,7 @@ Channel names ``span<s>.<point>.<quantity>``: point ``mid``, ``quarter`` or ``x0
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from typing import Sequence
 
 import numpy as np
@@ -18,7 +19,6 @@ from ..guideway.modal import SECTION_COMPONENT, ModalModel, on_unit
 from ..vehicle.interface import VehicleInterface
 from .channels import GIRDER_QUANTITIES, point_label
 from .timeline import Timeline
-from .window import GirderWindow
 
 __all__ = ["GirderOutputs"]
 
@@ -26,6 +26,14 @@ __all__ = ["GirderOutputs"]
 # families that make them non-zero: a coupled mode contributes to every quantity
 _GROUPS = tuple(((family, "coupled"), tuple(q for q in GIRDER_QUANTITIES[family] if not q.startswith("static_")))
                 for family in ("vertical", "lateral", "torsion"))
+
+
+# The recovery rows of the girder points, shared by the runs of a process on the same units:
+# key = the providers themselves (equal by value, e.g. the analytic span's frozen
+# properties, or by identity), their start positions, the mode families and the points,
+# so different units or points can never meet stale rows.
+RECOVERY_CACHE_SIZE = 8
+_RECOVERY_CACHE: "OrderedDict[tuple, dict]" = OrderedDict()
 
 
 class GirderOutputs:
@@ -67,24 +75,44 @@ class GirderOutputs:
 
     def _recovery(self) -> dict[tuple[int, str], tuple[int, dict[float, np.ndarray]]]:
         """``{(unit, quantity): (time derivative, {local position: row})}`` of every recorded
-        and check point, computed once, one :meth:`~.ModalModel.recovery_rows` call per unit
-        and quantity for all its points."""
+        and check point, computed once per process for the same units, positions and
+        points (:data:`RECOVERY_CACHE_SIZE`), one :meth:`~.ModalModel.recovery_rows` call per
+        unit and quantity for all its points."""
         if self._rows is None:
-            present = {m.family for m in self.modes.modes}
-            recorded = [qn for families, quantities in _GROUPS if present.intersection(families) for qn in quantities]
-            asked: dict[tuple[int, str], list[float]] = {}
-            for s, _, xi in self.points():
-                for qn in dict.fromkeys(recorded + ["deflection", "bending_moment"]):  # and the static ones
-                    asked.setdefault((s, qn), []).append(xi)
-            for s, _, xi, quantities in self.check_points():
-                for qn in quantities:
-                    asked.setdefault((s, qn), []).append(xi)
-            self._rows = {}
-            for (s, qn), xis in asked.items():
-                xis = list(dict.fromkeys(xis))
-                dt, rows = self.modes.recovery_rows(s, xis, qn)
-                self._rows[(s, qn)] = (dt, dict(zip(xis, rows)))
+            key = (self.modes.units, tuple(self.modes.starts), self.modes.families, tuple(self.points()),
+                   tuple(self.check_points()))
+            try:
+                hash(key)
+            except TypeError:  # a provider without value identity: not cached
+                key = None
+            self._rows = _RECOVERY_CACHE.get(key) if key is not None else None
+            if self._rows is None:
+                self._rows = self._recovery_rows()
+                if key is not None:
+                    _RECOVERY_CACHE[key] = self._rows
+                    while len(_RECOVERY_CACHE) > RECOVERY_CACHE_SIZE:
+                        _RECOVERY_CACHE.popitem(last=False)
+            else:
+                _RECOVERY_CACHE.move_to_end(key)
         return self._rows
+
+    def _recovery_rows(self) -> dict[tuple[int, str], tuple[int, dict[float, np.ndarray]]]:
+        present = {m.family for m in self.modes.modes}
+        recorded = [qn for families, quantities in _GROUPS if present.intersection(families) for qn in quantities]
+        asked: dict[tuple[int, str], list[float]] = {}
+        for s, _, xi in self.points():
+            for qn in dict.fromkeys(recorded + ["deflection", "bending_moment"]):  # and the static ones
+                asked.setdefault((s, qn), []).append(xi)
+        for s, _, xi, quantities in self.check_points():
+            for qn in quantities:
+                asked.setdefault((s, qn), []).append(xi)
+        out = {}
+        for (s, qn), xis in asked.items():
+            xis = list(dict.fromkeys(xis))
+            dt, rows = self.modes.recovery_rows(s, xis, qn)
+            rows.setflags(write=False)  # shared by the runs of a process
+            out[(s, qn)] = (dt, dict(zip(xis, rows)))
+        return out
 
     def _row(self, s: int, xi: float, quantity: str) -> tuple[int, np.ndarray]:
         dt, rows = self._recovery()[(s, quantity)]
@@ -115,7 +143,7 @@ class GirderOutputs:
         """Quasi-static deflection and moment histories at the recorded points at times t
         (zero outside the coupled segments: no magnet is then on a span).  Unit by unit: a
         point's response reads only its unit's modes, and a load only while it is on that
-        unit (:class:`~.window.GirderWindow` of one unit)."""
+        unit (:func:`_static_coordinates`)."""
         out: dict[str, np.ndarray] = {}
         if self.modes is None:
             return out
@@ -132,35 +160,37 @@ class GirderOutputs:
                 out[base + name] = np.zeros(len(t))
         loads = [(x0 + xo, w) for x0 in timeline.X0 for xo, w in zip(offs, W)]
         for unit in range(self.modes.n_units):
-            win = GirderWindow(self.modes, unit, 1)
-            qs = _static_coordinates(win.sub, loads, timeline.speed * tt, float(self.modes.starts[unit]),
-                                     float(self.modes.lengths[unit]))
+            index = np.array([m.index for m in self.modes.modes if m.span == unit], dtype=int)  # its modes
+            qs = _static_coordinates(self.modes, unit, loads, timeline.speed * tt)
             for s, base, xi, moment in (pt for pt in static_points if pt[0] == unit):
                 for name, qn in (("static_deflection", "deflection"), ("static_bending_moment", "bending_moment"))[
                         :2 if moment else 1]:
                     # an explicit row sum: each sample independent of how many are computed
-                    out[base + name][on] = (qs * self._row(s, xi, qn)[1][win.index]).sum(axis=1)
+                    out[base + name][on] = (qs * self._row(s, xi, qn)[1][index]).sum(axis=1)
         return out
 
 
 STATIC_BATCH = 1 << 15  # load positions evaluated at once by the quasi-static reference (bounds its memory)
 
 
-def _static_coordinates(sub: ModalModel, loads: list[tuple[float, float]], travel: np.ndarray, start: float,
-                        length: float) -> np.ndarray:
-    """The quasi-static modal coordinates of the one-unit model ``sub`` (steps x modes) under
-    the loads ``(position at travel 0, force)`` at ``position + travel``, each while it is on
-    the unit: the sum over the loads, in their order, of
-    :meth:`~.ModalModel.static_histories` of each.  Only the modes with a vertical section
-    shape take a vertical load (the others stay zero); their shapes are evaluated for many
-    loads at once (in batches of :data:`STATIC_BATCH` positions, loads of one force
-    together)."""
-    qs = np.zeros((len(travel), sub.n_modes))
-    loaded = tuple(f for f in sub.families if SECTION_COMPONENT.get(f, 0) == 0)
-    cols = np.array([m.index for m in sub.modes if m.family in loaded], dtype=int)
+def _static_coordinates(modes: ModalModel, unit: int, loads: list[tuple[float, float]], travel: np.ndarray
+                        ) -> np.ndarray:
+    """The quasi-static coordinates of the modes of one unit (steps x the unit's modes, in
+    index order) under the loads ``(position at travel 0, force)`` at ``position + travel``,
+    each while it is on the unit: the sum over the loads, in their order, of
+    :meth:`~.ModalModel.static_histories` of each (on the unit's own modal model).  Only the
+    modes with a vertical section shape take a vertical load (the others stay zero); their
+    shapes are evaluated for many loads at once (in batches of :data:`STATIC_BATCH`
+    positions, loads of one force together)."""
+    start, length = float(modes.starts[unit]), float(modes.lengths[unit])
+    mine = [m for m in modes.modes if m.span == unit]
+    qs = np.zeros((len(travel), len(mine)))
+    loaded = tuple(f for f in modes.families if SECTION_COMPONENT.get(f, 0) == 0)
+    cols = np.array([j for j, m in enumerate(mine) if m.family in loaded], dtype=int)
     if not len(cols):
         return qs
-    vert = ModalModel(sub.units, sub.starts, loaded)
+    # the unit alone with those families: its modes are the unit's loaded modes in index order
+    vert = ModalModel([modes.units[unit]], [start], loaded)
     pending: list[tuple[np.ndarray, np.ndarray, float]] = []  # (steps, positions, force) of each load
 
     def flush() -> None:
