@@ -32,6 +32,7 @@ hook into summaries, sweep rows and printed tables is one call.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass
 from typing import Any, Mapping, Sequence
@@ -145,10 +146,17 @@ def lowpass_zero_phase(t: Any, signal: Any, f_cut: float, order: int) -> np.ndar
     if not f_cut < nyq:
         raise ParameterError(f"low-pass: cut-off {f_cut:.4g} Hz is not below the Nyquist frequency {nyq:.4g} Hz; "
                              f"expected a smaller time step (dt < {0.5 / f_cut:.3g} s)")
-    sos = butter(order, f_cut / nyq, btype="low", output="sos")
+    sos = _lowpass_sos(order, f_cut / nyq).copy()  # (the filter takes a writable array)
     # mirror ('even') extension at the ends: the default odd extension pins the filtered end
     # samples to the unfiltered ones, which would carry out-of-band content into the peak
     return sosfiltfilt(sos, x, axis=0, padtype="even")
+
+
+@functools.lru_cache(maxsize=32)
+def _lowpass_sos(order: int, wn: float) -> np.ndarray:
+    """The Butterworth low-pass of ``order`` at ``wn`` (fraction of the Nyquist frequency) as
+    second-order sections, designed once per order and cut-off in a process."""
+    return butter(order, wn, btype="low", output="sos")
 
 
 def _peak(a: Any) -> float:

@@ -12,6 +12,7 @@ f1 = 0.4 Hz and low pass at f2 = 100 Hz), an acceleration-velocity transition
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -89,23 +90,23 @@ def weighted_rms(acc: np.ndarray, dt: float, name: str = "Wk", t_min_s: float = 
 
     if not dt > 0:
         raise ParameterError(f"weighted_rms: dt = {dt!r}; expected a positive sample time in s")
-    tf = _weighting(name).transfer()
+    _weighting(name)
     t = np.arange(len(acc)) * dt
     u = np.asarray(acc, float)
-    y = _response_from_rest(tf.to_ss(), u, dt) if len(u) > 1 else signal.lsim(tf, u, t)[1]
+    y = _response_from_rest(_discrete_map(name, float(dt)), u) if len(u) > 1 else \
+        signal.lsim(_weighting(name).transfer(), u, t)[1]
     y = y[t >= t_min_s]
     return float(np.sqrt(np.mean(y ** 2)))
 
 
-def _response_from_rest(ss, u: np.ndarray, dt: float) -> np.ndarray:
-    """The response of a single-input single-output state-space system from rest to the
-    samples ``u`` (every ``dt`` s), linearly interpolated between samples: the discrete
-    map of ``scipy.signal.lsim`` (the exponential of the augmented matrix gives ``Ad``,
-    ``Bd0``, ``Bd1``; ``x_i = Ad x_(i-1) + Bd0 u_(i-1) + Bd1 u_i``), with the recursion run
-    as a prefix scan over powers of ``Ad`` instead of a loop over the samples.  The sums
-    are the same, taken in another order (the RMS agrees with ``lsim`` to 1e-15)."""
-    from scipy import linalg, signal
+@functools.lru_cache(maxsize=16)
+def _discrete_map(name: str, dt: float) -> tuple[np.ndarray, ...]:
+    """``(Ad, Bd0, Bd1, C, D)`` of a weighting's state-space model sampled every ``dt`` with
+    linear interpolation between samples, the discrete map of ``scipy.signal.lsim`` (the
+    exponential of the augmented matrix), once per weighting and step in a process."""
+    from scipy import linalg
 
+    ss = _weighting(name).transfer().to_ss()
     A, B, C, D = (np.asarray(M, float) for M in (ss.A, ss.B, ss.C, ss.D))
     n = A.shape[0]
     M = np.zeros((n + 2, n + 2))
@@ -113,6 +114,21 @@ def _response_from_rest(ss, u: np.ndarray, dt: float) -> np.ndarray:
     E = linalg.expm(M.T).T  # lsim's own exponential (of the transpose: row-vector states)
     Ad, Bd1 = E[:n, :n], E[:n, n + 1]
     Bd0 = E[:n, n] - Bd1
+    out = (Ad, Bd0, Bd1, C[0], D[0, 0:1])
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+def _response_from_rest(discrete: tuple[np.ndarray, ...], u: np.ndarray) -> np.ndarray:
+    """The response from rest of a single-input single-output system, given by its
+    discrete map ``(Ad, Bd0, Bd1, C, D)`` (:func:`_discrete_map`), to the samples ``u``
+    linearly interpolated between samples: ``x_i = Ad x_(i-1) + Bd0 u_(i-1) + Bd1 u_i``,
+    the map of ``scipy.signal.lsim``, with the recursion run as a prefix scan over powers of
+    ``Ad`` instead of a loop over the samples.  The sums are the same, taken in another
+    order (the RMS agrees with ``lsim`` to 1e-15)."""
+    Ad, Bd0, Bd1, C, D = discrete
+    n = Ad.shape[0]
     f = np.outer(Bd0, u[:-1]) + np.outer(Bd1, u[1:])  # (n, N - 1) forcing of steps 1..N-1
     # x_i = sum_j Ad^(i-j) f_j as a prefix scan: after level l every x_i holds the terms
     # j > i - 2^(l+1); 13 levels of (n x n) @ (n x N) products for 7200 samples
@@ -122,7 +138,7 @@ def _response_from_rest(ss, u: np.ndarray, dt: float) -> np.ndarray:
     while s < len(u):
         X[:, s:] = X[:, s:] + P @ X[:, :-s]
         P, s = P @ P, 2 * s
-    return C[0] @ X + D[0, 0] * u
+    return C @ X + D[0] * u
 
 
 def weighted_rms_from_psd(freq_hz: np.ndarray, psd: np.ndarray, name: str = "Wk") -> float:
