@@ -62,23 +62,60 @@ class Extremes:
             yield name, [self.hi[r], self.lo[r], self.t_hi[r], self.t_lo[r]]
 
 
+BATCH = 1024  # steps of a stream gathered before its extremes, magnet summaries and girder channels are computed
+
+
+class _Batch:
+    """Consecutive chunks of one stream (arrays with the steps along their last axis), kept
+    until :data:`BATCH` steps are together and then handed to ``process(n0, *arrays)`` at
+    once (a chunk of BATCH steps or more, with nothing waiting, goes on directly)."""
+
+    def __init__(self, process):
+        self.process = process
+        self.n0, self.n, self.parts = 0, 0, []
+
+    def add(self, n0: int, *arrays: np.ndarray) -> None:
+        n = arrays[0].shape[1]
+        if self.parts and n0 != self.n0 + self.n:
+            self.flush()
+        if not self.parts and n >= BATCH:
+            self.process(n0, *arrays)
+            return
+        if not self.parts:
+            self.n0 = n0
+        self.parts.append(tuple(np.array(a) for a in arrays))  # copies: the caller may reuse its arrays
+        self.n += n
+        if self.n >= BATCH:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.parts:
+            return
+        parts, n0 = self.parts, self.n0
+        self.parts, self.n = [], 0
+        self.process(n0, *(parts[0] if len(parts) == 1 else [np.concatenate(c, axis=1) for c in zip(*parts)]))
+
+
 class Recorder:
     """Stored histories and extremes of one run (vehicles x recorded outputs, girder channels).
 
     The extremes are kept per block of channels (a vehicle's recorded outputs, every girder
     channel, each channel tracked on its own) in arrays; :attr:`stats` lists them by name in
-    the order the blocks were first fed."""
+    the order the blocks were first fed.  The chunks of a vehicle and of the girder are
+    processed in batches of :data:`BATCH` consecutive steps (every value is a function of
+    its own step, so the batches do not change them); reading :attr:`vehicle`,
+    :attr:`girder` or :attr:`stats` processes what is waiting."""
 
     def __init__(self, plan: "RunPlan", girder_maps: dict[str, tuple[str, np.ndarray]]):
         self.plan = plan
         self.h, self.every = plan.sc.dt_s, plan.sc.record_every
         n_keep = (plan.n_steps + self.every - 1) // self.every
-        self.vehicle = np.zeros((plan.sc.n_vehicles, len(plan.record), n_keep))
+        self._vehicle = np.zeros((plan.sc.n_vehicles, len(plan.record), n_keep))
         self.maps = girder_maps
         self._groups = self._girder_groups(n_keep)
         # each girder channel's history is a row of its group's block (channel order kept)
         rows = {name: block[r] for *_, names, block in self._groups for r, name in enumerate(names)}
-        self.girder = {name: rows[name] for name in girder_maps}
+        self._girder = {name: rows[name] for name in girder_maps}
         self._vehicle_ext = [Extremes([f"vehicle{i + 1}.{name}" for name in plan.record], self.h)
                              for i in range(plan.sc.n_vehicles)]
         self._girder_ext = Extremes(list(girder_maps), self.h)
@@ -86,7 +123,27 @@ class Recorder:
         self._group_rows = [np.array([position[n] for n in names], dtype=int) for *_, names, _ in self._groups]
         self._order: list[Extremes] = []  # the blocks in the order they were first fed
         self._named: dict[str, Extremes] = {}
+        self._batches = [_Batch(lambda n0, Y, i=i: self._vehicle_steps(i, n0, Y)) for i in range(plan.sc.n_vehicles)]
+        self._girder_batch = _Batch(self._girder_steps)
         self.magnets = MagnetTracker(plan)  # validity figure, saturation, contact events
+
+    def finish(self) -> None:
+        """Process every chunk still waiting in a batch."""
+        for b in self._batches:
+            b.flush()
+        self._girder_batch.flush()
+
+    @property
+    def vehicle(self) -> np.ndarray:
+        """Stored vehicle histories (vehicles x ``plan.record`` x kept steps)."""
+        self.finish()
+        return self._vehicle
+
+    @property
+    def girder(self) -> dict[str, np.ndarray]:
+        """Stored history of every girder channel (kept steps)."""
+        self.finish()
+        return self._girder
 
     def _fed(self, block: Extremes) -> Extremes:
         if not any(b is block for b in self._order):
@@ -96,6 +153,7 @@ class Recorder:
     @property
     def stats(self) -> dict[str, list]:
         """``{channel: [max, min, t_max, t_min]}`` of every tracked channel."""
+        self.finish()
         return {name: v for block in self._order for name, v in block.items()}
 
     def track(self, name: str, values: np.ndarray, n0: int) -> None:
@@ -117,54 +175,66 @@ class Recorder:
         """Outputs of vehicle i at steps n0, n0 + 1, ...: the rows of ``plan.record`` (stored
         and tracked), then those of ``plan.tracked`` when present (for the magnet
         summaries only)."""
+        if Y.shape[1] == 0:
+            return
+        if self.plan.record:
+            self._fed(self._vehicle_ext[i])
+        self._batches[i].add(n0, Y)
+
+    def _vehicle_steps(self, i: int, n0: int, Y: np.ndarray) -> None:
         n_rec = len(self.plan.record)
         self.magnets.store(i, n0, Y)
         Y = Y[:n_rec]
-        if Y.shape[1] == 0:
+        if not n_rec:
             return
-        if n_rec:
-            self._fed(self._vehicle_ext[i]).update(Y, n0)
+        if not Y.any():  # at rest (a smooth track before the first span): the block is zero
+            self._vehicle_ext[i].constant(0.0, n0)
+            return
+        self._vehicle_ext[i].update(Y, n0)
         loc, idx = self._keep(n0, n0 + Y.shape[1])
-        self.vehicle[i][:, idx] = Y[:, loc]
+        self._vehicle[i][:, idx] = Y[:, loc]
 
     def _girder_groups(self, n_keep: int) -> list[tuple[str, np.ndarray, np.ndarray, list[str], np.ndarray]]:
-        """The girder channels grouped by source and by the units whose modes they read:
-        ``(source, mode indices, rows on those modes, names, stored histories)``; the mode
-        indices are those where a row of the group is not zero."""
-        span = np.array([m.span for m in self.plan.modes.modes]) if self.plan.modes is not None else np.zeros(0)
+        """The girder channels grouped by source and by the modes their rows read (the modes
+        where the row is not zero: one family of one unit, typically):
+        ``(source, mode indices, rows on those modes, names, stored histories)``."""
         groups: dict[tuple, list[str]] = {}
         for name, (src, row) in self.maps.items():
-            groups.setdefault((src, tuple(np.unique(span[np.flatnonzero(row)]))), []).append(name)
+            groups.setdefault((src, tuple(np.flatnonzero(row))), []).append(name)
         out = []
-        for (src, units), names in groups.items():
-            idx = np.flatnonzero(np.isin(span, units))
+        for (src, modes), names in groups.items():
+            idx = np.array(modes, dtype=int)
             rows = np.array([self.maps[n][1][idx] for n in names]).reshape(len(names), len(idx))
-            used = np.flatnonzero(np.any(rows != 0, axis=0))
-            out.append((src, idx[used], rows[:, used], names, np.zeros((len(names), n_keep))))
+            out.append((src, idx, rows, names, np.zeros((len(names), n_keep))))
         return out
 
     def store_girder(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
         """Girder channels from the modal histories q, q'' (modes x steps) from step n0."""
-        n = Q.shape[1]
-        if n == 0 or not self.maps:
+        if Q.shape[1] == 0 or not self.maps:
             return
-        ext = self._fed(self._girder_ext)
+        self._fed(self._girder_ext)
+        self._girder_batch.add(n0, Q, QDD)
+
+    def _girder_steps(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
+        n = Q.shape[1]
         loc, idx = self._keep(n0, n0 + n)
         for (src, modes, rows, names, block), at in zip(self._groups, self._group_rows):
             X = Q if src == "q" else QDD
-            # an explicit sum over the modes in index order (the skipped terms are zero):
-            # each sample independent of how many are computed at once
+            # an explicit sum over the modes in index order (the modes left out have zero
+            # rows): each sample independent of how many are computed at once
             vals = np.zeros((len(names), n))
             for j, m in enumerate(modes):
                 vals += rows[:, j:j + 1] * X[m]
-            ext.update(vals, n0, at)
+            self._girder_ext.update(vals, n0, at)
             block[:, idx] = vals[:, loc]
 
     def girder_at_rest(self, n0: int, n: int) -> None:
         """The girder channels are zero at steps n0 .. n0 + n - 1 (modes at rest): the stored
         histories already are; only the extremes see them."""
         if n > 0 and self.maps:
-            self._fed(self._girder_ext).constant(0.0, n0)
+            self._fed(self._girder_ext)
+            self._girder_batch.flush()  # the earlier steps first (an equal extreme keeps the earlier time)
+            self._girder_ext.constant(0.0, n0)
 
 
 def _extreme_message(name: str, what: str, gap: float, t: float, plan: "RunPlan") -> str:
@@ -257,11 +327,12 @@ def assemble_result(plan: "RunPlan", rec: Recorder, girder: "GirderOutputs", n_d
     time = np.arange(n_kept) * every * h
     channels = {f"vehicle{i + 1}.position": plan.X0[i] + plan.x_first_sensor + sc.speed * time
                 for i in range(sc.n_vehicles)}
+    vehicle, girder_rows = rec.vehicle, rec.girder
     for i in range(sc.n_vehicles):
         for r, name in enumerate(plan.record):
-            channels[f"vehicle{i + 1}.{name}"] = rec.vehicle[i, r, :n_kept]
+            channels[f"vehicle{i + 1}.{name}"] = vehicle[i, r, :n_kept]
     for name in rec.maps:
-        channels[name] = rec.girder[name][:n_kept]
+        channels[name] = girder_rows[name][:n_kept]
     for name, v in girder.static(np.arange(n_done) * h, plan.timeline, plan.model.interface).items():
         channels[name] = v[::every]
         rec.track(name, v, 0)

@@ -94,6 +94,8 @@ class MagnetTracker:
     def _validity(self, i: int, n0: int, Y: np.ndarray) -> None:
         ems = self.plan.model.ems
         dz, di = Y[self.r_gap], Y[self.r_cur]
+        if not (dz.any() or di.any()):  # at rest: every step has the error of the first
+            dz, di = dz[:, :1], di[:, :1]
         F_lin = ems.F_o + self.lin.forces(di, dz, None)[0]  # Eq. (23)
         z_abs = np.maximum(self.nl.z_o + dz, self.floor)
         F_nl = self.nl.force(ems.i_o + di, z_abs)  # Eq. (18)
