@@ -9,6 +9,7 @@ Channel names ``span<s>.<point>.<quantity>``: point ``mid``, ``quarter`` or ``x0
 
 from __future__ import annotations
 
+import hashlib
 from collections import OrderedDict
 from typing import Sequence
 
@@ -34,6 +35,10 @@ _GROUPS = tuple(((family, "coupled"), tuple(q for q in GIRDER_QUANTITIES[family]
 # so different units or points can never meet stale rows.
 RECOVERY_CACHE_SIZE = 8
 _RECOVERY_CACHE: "OrderedDict[tuple, dict]" = OrderedDict()
+# The quasi-static reference histories, shared the same way (key: the recovery key, the times,
+# segments, vehicle positions, speed and magnet loads); at most this many bytes are kept.
+STATIC_CACHE_BYTES = 64 << 20
+_STATIC_CACHE: "OrderedDict[tuple, dict]" = OrderedDict()
 
 
 class GirderOutputs:
@@ -79,12 +84,7 @@ class GirderOutputs:
         points (:data:`RECOVERY_CACHE_SIZE`), one :meth:`~.ModalModel.recovery_rows` call per
         unit and quantity for all its points."""
         if self._rows is None:
-            key = (self.modes.units, tuple(self.modes.starts), self.modes.families, tuple(self.points()),
-                   tuple(self.check_points()))
-            try:
-                hash(key)
-            except TypeError:  # a provider without value identity: not cached
-                key = None
+            key = self._key()
             self._rows = _RECOVERY_CACHE.get(key) if key is not None else None
             if self._rows is None:
                 self._rows = self._recovery_rows()
@@ -95,6 +95,17 @@ class GirderOutputs:
             else:
                 _RECOVERY_CACHE.move_to_end(key)
         return self._rows
+
+    def _key(self) -> tuple | None:
+        """What the girder points' responses depend on: the providers themselves, their start
+        positions, the mode families and the points (None when a provider cannot be a key)."""
+        key = (self.modes.units, tuple(self.modes.starts), self.modes.families, tuple(self.points()),
+               tuple(self.check_points()))
+        try:
+            hash(key)
+        except TypeError:  # a provider without value identity: not shared
+            return None
+        return key
 
     def _recovery_rows(self) -> dict[tuple[int, str], tuple[int, dict[float, np.ndarray]]]:
         present = {m.family for m in self.modes.modes}
@@ -143,10 +154,30 @@ class GirderOutputs:
         """Quasi-static deflection and moment histories at the recorded points at times t
         (zero outside the coupled segments: no magnet is then on a span).  Unit by unit: a
         point's response reads only its unit's modes, and a load only while it is on that
-        unit (:func:`_static_coordinates`)."""
-        out: dict[str, np.ndarray] = {}
+        unit (:func:`_static_coordinates`).  Computed once per process for the same girder
+        points, times, segments, train and magnet loads (:data:`STATIC_CACHE_BYTES`: a
+        sweep over controller gains, a re-run); the arrays returned are the caller's own."""
         if self.modes is None:
-            return out
+            return {}
+        key = self._key()
+        if key is not None:
+            key = (key, hashlib.sha256(np.ascontiguousarray(t, float).tobytes()).hexdigest(), timeline.h,
+                   tuple((seg.n0, seg.n1) for seg in timeline.segments), tuple(timeline.X0), timeline.speed,
+                   tuple(iface.magnet_x), tuple(iface.magnet_weight))
+        out = _STATIC_CACHE.get(key) if key is not None else None
+        if out is None:
+            out = self._static(t, timeline, iface)
+            size = sum(v.nbytes for v in out.values())
+            if key is not None and size <= STATIC_CACHE_BYTES // 4:
+                _STATIC_CACHE[key] = out
+                while sum(v.nbytes for o in _STATIC_CACHE.values() for v in o.values()) > STATIC_CACHE_BYTES:
+                    _STATIC_CACHE.popitem(last=False)
+        else:
+            _STATIC_CACHE.move_to_end(key)
+        return {name: v.copy() for name, v in out.items()}
+
+    def _static(self, t: np.ndarray, timeline: Timeline, iface: VehicleInterface) -> dict[str, np.ndarray]:
+        out: dict[str, np.ndarray] = {}
         on = timeline.coupled_mask(t)
         tt = t[on]
         # magnets at the same x (left and right, paired) load the girder alike
@@ -191,6 +222,7 @@ def _static_coordinates(modes: ModalModel, unit: int, loads: list[tuple[float, f
         return qs
     # the unit alone with those families: its modes are the unit's loaded modes in index order
     vert = ModalModel([modes.units[unit]], [start], loaded)
+    qv = np.zeros((len(travel), len(cols)))  # the loaded modes' coordinates
     pending: list[tuple[np.ndarray, np.ndarray, float]] = []  # (steps, positions, force) of each load
 
     def flush() -> None:
@@ -201,8 +233,7 @@ def _static_coordinates(modes: ModalModel, unit: int, loads: list[tuple[float, f
             for i, qi in zip(ids, np.split(q, np.cumsum([len(pending[i][0]) for i in ids])[:-1])):
                 parts[i] = qi
         for (k, *_), qi in zip(pending, parts):  # load by load, in the loads' order
-            sel = np.ix_(k, cols)
-            qs[sel] += qi
+            qv[k] += qi
         pending.clear()
 
     n_pending = 0
@@ -217,4 +248,5 @@ def _static_coordinates(modes: ModalModel, unit: int, loads: list[tuple[float, f
             n_pending = 0
     if pending:
         flush()
+    qs[:, cols] = qv
     return qs
