@@ -43,8 +43,23 @@ def _rk4_gain(z: np.ndarray) -> np.ndarray:
     return np.abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
 
 
+_STEP_LIMITS: dict[tuple, float] = {}  # by the eigenvalues' content: a sweep's runs share their limit
+STEP_LIMITS_SIZE = 32
+
+
 def rk4_step_limit(eigenvalues: np.ndarray) -> float:
-    """Largest step for which classical RK4 is stable for all given eigenvalues."""
+    """Largest step for which classical RK4 is stable for all given eigenvalues (found once
+    per set of eigenvalues in a process)."""
+    ev = np.asarray(eigenvalues)
+    key = (ev.dtype.str, ev.shape, ev.tobytes())
+    if key not in _STEP_LIMITS:
+        if len(_STEP_LIMITS) >= STEP_LIMITS_SIZE:
+            _STEP_LIMITS.pop(next(iter(_STEP_LIMITS)))
+        _STEP_LIMITS[key] = _bisect_step_limit(eigenvalues)
+    return _STEP_LIMITS[key]
+
+
+def _bisect_step_limit(eigenvalues: np.ndarray) -> float:
     lam = eigenvalues[np.abs(eigenvalues) > 0]
     lo, hi = 0.0, 10.0 / np.abs(lam).min()
     for _ in range(80):
