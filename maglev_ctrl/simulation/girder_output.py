@@ -10,8 +10,9 @@ Channel names ``span<s>.<point>.<quantity>``: point ``mid``, ``quarter`` or ``x0
 from __future__ import annotations
 
 import hashlib
+import threading
 from collections import OrderedDict
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from ..vehicle.interface import VehicleInterface
 from .channels import GIRDER_QUANTITIES, point_label
 from .timeline import Timeline
 
-__all__ = ["GirderOutputs"]
+__all__ = ["GirderOutputs", "SharedCache"]
 
 # recorded modal quantities (the registry's, without the quasi-static reference), by the mode
 # families that make them non-zero: a coupled mode contributes to every quantity
@@ -29,16 +30,43 @@ _GROUPS = tuple(((family, "coupled"), tuple(q for q in GIRDER_QUANTITIES[family]
                 for family in ("vertical", "lateral", "torsion"))
 
 
+class SharedCache:
+    """A process-wide least-recently-used store of computed values by content key, holding
+    at most ``capacity`` units of ``size(value)`` (thread-safe)."""
+
+    def __init__(self, capacity: float, size=lambda value: 1):
+        self.capacity, self.size = capacity, size
+        self._items: "OrderedDict[tuple, Any]" = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: tuple | None) -> Any:
+        if key is None:
+            return None
+        with self._lock:
+            value = self._items.get(key)
+            if value is not None:
+                self._items.move_to_end(key)
+            return value
+
+    def put(self, key: tuple | None, value: Any) -> None:
+        if key is None or self.size(value) > self.capacity / 4:  # nothing that would crowd out the rest
+            return
+        with self._lock:
+            self._items[key] = value
+            while sum(self.size(v) for v in self._items.values()) > self.capacity:
+                self._items.popitem(last=False)
+
+
 # The recovery rows of the girder points, shared by the runs of a process on the same units:
 # key = the providers themselves (equal by value, e.g. the analytic span's frozen
 # properties, or by identity), their start positions, the mode families and the points,
 # so different units or points can never meet stale rows.
 RECOVERY_CACHE_SIZE = 8
-_RECOVERY_CACHE: "OrderedDict[tuple, dict]" = OrderedDict()
+_RECOVERY = SharedCache(RECOVERY_CACHE_SIZE)
 # The quasi-static reference histories, shared the same way (key: the recovery key, the times,
 # segments, vehicle positions, speed and magnet loads); at most this many bytes are kept.
 STATIC_CACHE_BYTES = 64 << 20
-_STATIC_CACHE: "OrderedDict[tuple, dict]" = OrderedDict()
+_STATIC = SharedCache(STATIC_CACHE_BYTES, lambda out: sum(v.nbytes for v in out.values()))
 
 
 class GirderOutputs:
@@ -85,15 +113,10 @@ class GirderOutputs:
         unit and quantity for all its points."""
         if self._rows is None:
             key = self._key()
-            self._rows = _RECOVERY_CACHE.get(key) if key is not None else None
+            self._rows = _RECOVERY.get(key)
             if self._rows is None:
                 self._rows = self._recovery_rows()
-                if key is not None:
-                    _RECOVERY_CACHE[key] = self._rows
-                    while len(_RECOVERY_CACHE) > RECOVERY_CACHE_SIZE:
-                        _RECOVERY_CACHE.popitem(last=False)
-            else:
-                _RECOVERY_CACHE.move_to_end(key)
+                _RECOVERY.put(key, self._rows)
         return self._rows
 
     def _key(self) -> tuple | None:
@@ -164,16 +187,10 @@ class GirderOutputs:
             key = (key, hashlib.sha256(np.ascontiguousarray(t, float).tobytes()).hexdigest(), timeline.h,
                    tuple((seg.n0, seg.n1) for seg in timeline.segments), tuple(timeline.X0), timeline.speed,
                    tuple(iface.magnet_x), tuple(iface.magnet_weight))
-        out = _STATIC_CACHE.get(key) if key is not None else None
+        out = _STATIC.get(key)
         if out is None:
             out = self._static(t, timeline, iface)
-            size = sum(v.nbytes for v in out.values())
-            if key is not None and size <= STATIC_CACHE_BYTES // 4:
-                _STATIC_CACHE[key] = out
-                while sum(v.nbytes for o in _STATIC_CACHE.values() for v in o.values()) > STATIC_CACHE_BYTES:
-                    _STATIC_CACHE.popitem(last=False)
-        else:
-            _STATIC_CACHE.move_to_end(key)
+            _STATIC.put(key, out)
         return {name: v.copy() for name, v in out.items()}
 
     def _static(self, t: np.ndarray, timeline: Timeline, iface: VehicleInterface) -> dict[str, np.ndarray]:

@@ -9,6 +9,7 @@ memory estimate refuses runs whose arrays cannot fit (see :data:`MEMORY_FRACTION
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from dataclasses import dataclass
@@ -43,20 +44,16 @@ def _rk4_gain(z: np.ndarray) -> np.ndarray:
     return np.abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
 
 
-_STEP_LIMITS: dict[tuple, float] = {}  # by the eigenvalues' content: a sweep's runs share their limit
-STEP_LIMITS_SIZE = 32
+@functools.lru_cache(maxsize=32)
+def _step_limit_of(dtype: str, shape: tuple, data: bytes) -> float:
+    return _bisect_step_limit(np.frombuffer(data, dtype=dtype).reshape(shape))
 
 
 def rk4_step_limit(eigenvalues: np.ndarray) -> float:
     """Largest step for which classical RK4 is stable for all given eigenvalues (found once
-    per set of eigenvalues in a process)."""
+    per set of eigenvalues in a process: a sweep's runs have the same)."""
     ev = np.asarray(eigenvalues)
-    key = (ev.dtype.str, ev.shape, ev.tobytes())
-    if key not in _STEP_LIMITS:
-        if len(_STEP_LIMITS) >= STEP_LIMITS_SIZE:
-            _STEP_LIMITS.pop(next(iter(_STEP_LIMITS)))
-        _STEP_LIMITS[key] = _bisect_step_limit(eigenvalues)
-    return _STEP_LIMITS[key]
+    return _step_limit_of(ev.dtype.str, ev.shape, ev.tobytes())
 
 
 def _bisect_step_limit(eigenvalues: np.ndarray) -> float:
