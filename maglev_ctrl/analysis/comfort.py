@@ -90,7 +90,7 @@ def weighted_rms(acc: np.ndarray, dt: float, name: str = "Wk", t_min_s: float = 
 
     if not dt > 0:
         raise ParameterError(f"weighted_rms: dt = {dt!r}; expected a positive sample time in s")
-    _weighting(name)
+    _weighting(name)  # an unknown name: its one-line error before any work
     t = np.arange(len(acc)) * dt
     u = np.asarray(acc, float)
     y = _response_from_rest(_discrete_map(name, float(dt)), u) if len(u) > 1 else \

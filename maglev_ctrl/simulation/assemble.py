@@ -323,6 +323,7 @@ def assemble_result(plan: "RunPlan", rec: Recorder, girder: "GirderOutputs", n_d
     """The result of the first ``n_done`` steps: stored histories, the quasi-static
     reference, summaries (``complete=False`` marks an interrupted run)."""
     sc, h, every = plan.sc, plan.sc.dt_s, plan.sc.record_every
+    rec.finish()  # every stored chunk processed (histories, extremes, magnet summaries)
     n_kept = (n_done + every - 1) // every
     time = np.arange(n_kept) * every * h
     channels = {f"vehicle{i + 1}.position": plan.X0[i] + plan.x_first_sensor + sc.speed * time
