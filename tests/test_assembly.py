@@ -166,3 +166,30 @@ def test_rk4_step_limit_of_each_set_of_eigenvalues():
     assert rk4_step_limit(lam) == pytest.approx(min(members), rel=1e-12)
     assert rk4_step_limit(lam[:3]) == pytest.approx(min(members[:3]), rel=1e-12)
     assert rk4_step_limit(lam[:3]) > rk4_step_limit(lam)  # -80 sets the limit of the whole set
+
+
+def test_numpy_call_gives_the_plain_calls_numbers():
+    """A CasADi function called through its buffer (NumPy in, NumPy out) returns exactly
+    the plain call's ``.full()`` results, for strided and transposed inputs and a mapped
+    (matrix) output; a function with a structurally sparse output keeps the plain call."""
+    import casadi as ca
+
+    from maglev_ctrl.simulation.numpy_call import NumpyCall
+
+    x, u, U, p = ca.MX.sym("x", 3), ca.MX.sym("u", 2), ca.MX.sym("U", 2, 5), ca.MX.sym("p", 1, 1)
+    step = ca.Function("step", [x, u, p], [ca.sin(x) * p + ca.vertcat(u[0], u[1], u[0] * u[1])])
+    acc = step.mapaccum("acc", 5)
+    f = ca.Function("f", [x, U, p], [acc(x, U, p), ca.sumsqr(U)], ["x", "U", "p"], ["X", "S"])
+    rng = np.random.default_rng(1)
+    args = (rng.standard_normal(3), rng.standard_normal((10, 2))[::2].T, np.array([[0.7]]))  # a strided transpose
+    plain = [r.full() for r in f(*args)]
+    fast = NumpyCall(f)(*args)
+    assert len(fast) == 2
+    for a, b in zip(plain, fast):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="argument U has 6 values; expected 10"):
+        NumpyCall(f)(args[0], np.zeros((2, 3)), args[2])
+    sparse = ca.Function("g", [x], [ca.vertcat(x[0], ca.MX(1, 1))])
+    assert not NumpyCall(sparse).dense
+    np.testing.assert_array_equal(NumpyCall(sparse)(np.array([1.0, 2.0, 3.0]))[0], sparse(np.array([1.0, 2, 3])).full())

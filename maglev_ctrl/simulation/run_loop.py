@@ -211,7 +211,7 @@ class FixedStepLoop:
                 if self.delay else []
             Xe, Y, G = chunk(Xin, tt[None, :], hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2], P, *extra)
             keep = np.flatnonzero(on_grid[j:j + k])
-            Xe, Y, G = Xe.full().ravel(), Y.full()[:, keep], G.full()[:, keep]
+            Xe, Y, G = Xe.ravel(), Y[:, keep], G[:, keep]
             qf, qdf, Qf, QDDf = win.free_steps.run(self.q[free], self.qd[free], hs[j:j + k])
             if len(keep):
                 n = int(round(ts[j + keep[0]] / h))

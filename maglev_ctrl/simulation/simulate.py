@@ -47,6 +47,7 @@ from .ground_map import half_modal_map
 from .inputs import RailInputs
 from .cvodes import run_cvodes
 from .kernel import CoupledModel, coupled_model, ground_solver
+from .numpy_call import numpy_call
 from .plan import RunPlan, SimulationError, build_layout, check_run, initial_mode_index, rk4_step_limit
 from .results import SimulationResult
 from .run_loop import CHUNK, FixedStepLoop, sigint_deferred
@@ -114,8 +115,9 @@ class Simulation:
     def window_kernels(self) -> dict[int, tuple[GirderWindow, CoupledModel, object]]:
         """For the first unit of every coupled segment's girder window: the
         :class:`~.window.GirderWindow`, the coupled model of its units and its compiled
-        chunk of :data:`~.run_loop.CHUNK` steps (one model and one compiled code for all
-        windows of one structure).  In a window of identical units wider than one
+        chunk of :data:`~.run_loop.CHUNK` steps, called with NumPy arrays into NumPy arrays
+        (:class:`~.numpy_call.NumpyCall`; one model and one compiled code for all windows
+        of one structure).  In a window of identical units wider than one
         vehicle's window, each vehicle slot evaluates its own units only."""
         tl, out = self.plan.timeline, {}
         for first in sorted({seg.first_unit for seg in tl.segments}):
@@ -124,7 +126,7 @@ class Simulation:
             cm = coupled_model(self.model, tl.slots, win.sub, self.p["guideway.torsion_coupling"],
                                self.plan.kernel_outputs, self.plan.delay.capacity if self.plan.delay else 0,
                                vehicle_units=own)
-            out[first] = (win, cm, cm.chunk(CHUNK, self.compiled))
+            out[first] = (win, cm, numpy_call(cm.chunk(CHUNK, self.compiled)))
         return out
 
     def run(self, on_progress: Callable[[float], None] | None = None) -> SimulationResult:
