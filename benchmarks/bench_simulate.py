@@ -106,9 +106,11 @@ SPLIT = {  # profile entries (file, function) -> part of the run
     ("kernel.py", "run"): "ground phase (RK4 map on rigid ground)",
     ("~", "<method 'call' of 'casadi._casadi.Function' objects>"): "compiled kernel",
     ("~", "<built-in method casadi._casadi.Function_call>"): "compiled kernel",
+    ("numpy_call.py", "__call__"): "compiled kernel",
     ("run_loop.py", "girder_free"): "girder free vibration (closed form)",
     ("assemble.py", "store_vehicle"): "recording (extremes, stored samples)",
     ("assemble.py", "store_girder"): "recording (extremes, stored samples)",
+    ("assemble.py", "finish"): "recording (extremes, stored samples)",
     ("assemble.py", "assemble_result"): "result assembly (quasi-static reference, summaries, checks)",
 }
 

@@ -152,6 +152,7 @@ class Simulation:
             complete = loop.run(flag)
             n_done = plan.n_steps if complete else loop.n_done
             messages = [] if complete else [INTERRUPTED]
+            rec.finish()  # the recording's last batches
             t_run = _time.perf_counter() - t0 - t_build
             # a later SIGINT only sets the flag: the result of the finished part is assembled
             return assemble_result(plan, rec, self.girder, n_done, complete, messages,
