@@ -137,7 +137,7 @@ def test_windowed_run_equals_the_all_modes_run(short, model, n_vehicles, n_spans
 
 
 _COUNT = textwrap.dedent("""
-    import json, sys
+    import json, re, sys
     from pathlib import Path
     from maglev_ctrl.config.scenario import load_scenario
     from maglev_ctrl.simulation.codegen import cache_dir
@@ -145,14 +145,16 @@ _COUNT = textwrap.dedent("""
     counts = []
     for ov in json.loads(sys.argv[1]):
         Simulation(load_scenario(overrides=ov), compiled=True).run()
-        counts.append(len(list(cache_dir().glob("*.so"))))
+        # coupled-step kernels only (the ground recursion and the irregularity evaluator
+        # are compiled once per process structure, whatever the layout)
+        counts.append(sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+", p.stem)) for p in cache_dir().glob("*.so")))
     print(json.dumps(counts))
 """)
 
 
 @pytest.mark.slow
 def test_compiles_once_per_window_structure(tmp_path):
-    """Compiled-code cache entries in a fresh cache over a run sequence (2D, 300 km/h,
+    """Compiled coupled-step kernels in a fresh cache over a run sequence (2D, 300 km/h,
     short run-in/out): one span (1 entry), two spans (a 2-unit window: +1), ten spans
     (+0), two spans at 150 km/h (+0), three vehicles on ten spans (more vehicle slots:
     +1) and ten spans again at 250 km/h with three vehicles (+0)."""
