@@ -21,14 +21,18 @@ irregularity's ``V r'`` and ``V^2 r''``, given as inputs).  The right-hand side 
 explicit: forces depend on states and rail displacements only, so the modal
 accelerations ``q''`` are computed first and then fed to the sensors.
 
-Evaluation order inside one right-hand side call:
+Evaluation order inside one RK4 step:
 
-1. ``vehicle_loads`` mapped over the vehicles: rail displacement/velocity at every point
-   from ``q, q'``, the vehicle inputs (without sensor accelerations), magnet forces and
-   their modal loads;
-2. ``q'' = sum(loads) - 2 zeta omega q' - omega^2 q``;
-3. ``vehicle_rates`` mapped over the vehicles: sensor accelerations, ``x' = f(x, u)``
-   (the vehicle's dynamics at the controller entries ``kappa``) and the recorded outputs.
+1. ``vehicle_kinematics`` mapped over the vehicles, once per distinct time of the step
+   (t, t + h/2, t + h: the second and third stages share theirs): the mode shapes at every
+   magnet and sensor, the *rows* of :class:`RailRows` (they depend on the position only);
+2. at every stage, ``vehicle_forces`` mapped over the vehicles: from the rows and
+   ``q, q'`` the rail displacement/velocity at every point, the vehicle inputs (the sensor
+   accelerations without their ``phi q''`` term), the magnet forces and their modal loads;
+3. ``q'' = sum(loads) - 2 zeta omega q' - omega^2 q``;
+4. ``vehicle_rates`` mapped over the vehicles: the sensors' ``phi q''``, ``x' = f(x, u)``
+   (the vehicle's dynamics at the controller entries ``kappa``; at the first stage also
+   the recorded outputs: ``vehicle_rates_rec``).
 
 Everything that changes between runs of one model (speed, time step, positions of the
 vehicles and spans, modal frequencies, damping, shape coefficients, and the controller:
@@ -51,12 +55,13 @@ from __future__ import annotations
 import copy
 import hashlib
 import sys
+import threading
 from typing import Sequence
 
 import casadi as ca
 import numpy as np
 
-from ..guideway.modal import CASADI, ModalModel, rail_maps
+from ..guideway.modal import CASADI, ModalModel, on_unit, rail_maps
 from ..vehicle.model import VehicleModel
 from . import codegen
 from .codegen import compiler_available
@@ -64,13 +69,14 @@ from .window import SlotMaps
 
 __all__ = ["CoupledModel", "GroundSolver", "CompiledGround", "VehicleFunction", "DelayLine", "delay_capacity",
            "rail_terms", "coupled_model", "ground_solver", "HalfStepInputs", "TORSION_COUPLINGS", "INTERPOLATION_POINTS"]
+__all__ += ["RailRows", "NumpyCall", "STEP_BLOCK"]  # the coupled step's parts
 
 TORSION_COUPLINGS = ("consistent", "paper")  # guideway.torsion_coupling: twist fed back to the rail, or not
 
 
-# Common-subexpression elimination: paired magnets (left/right at the same x) and the
-# sensors beside them share their mode-shape values; CSE evaluates each once (measured:
-# vehicle_loads 12121 -> 7191 instructions for the 3D vehicle).
+# Common-subexpression elimination: the expressions of the vehicle functions share their
+# repeated terms (measured before RailRows evaluated each distinct point once: vehicle_loads
+# 12121 -> 7191 instructions for the 3D vehicle).
 _SX_OPTS = {"cse": True}
 
 
@@ -195,6 +201,9 @@ class DelayLine:
 
 
 # --------------------------------------------------------------------------- coupled model
+STEP_BLOCK = 8  # steps per block of a compiled chunk (consecutive steps share the rows at their common time)
+
+
 class CoupledModel:
     """Vehicles x girder modes, built once for a vehicle model, a number of vehicles, a
     modal structure and a list of recorded vehicle outputs.
@@ -211,8 +220,9 @@ class CoupledModel:
     * ``step(X, t, h, U0, Uh, U1, P) -> (Xn, Y, G)`` one RK4 step of length h (``U`` at t,
       t+h/2, t+h), recording at the start of the step (``G = [q; q'']``); a step with
       ``h = 0`` leaves the state unchanged, which pads a chunk to its compiled length;
-    * ``chunk(n)`` the step chained n times with ``mapaccum``, compiled when a C compiler
-      exists (cached on disk by a hash of the model), otherwise run by CasADi's VM.
+    * ``chunk(n)`` the step chained n times with ``mapaccum`` (in blocks of
+      :data:`STEP_BLOCK` steps that pass their rows on), compiled when a C compiler exists
+      (cached on disk by a hash of the model), otherwise run by CasADi's VM.
 
     The vehicle is ``model`` as a :class:`VehicleFunction` (linear or nonlinear magnet).
     With ``delay_capacity > 0`` (:class:`DelayLine`) every vehicle state is followed by
@@ -295,7 +305,7 @@ class CoupledModel:
         return np.array(out, float)
 
     def girder_parameters(self, speed: float, modal: dict) -> np.ndarray:
-        """The per-vehicle runtime parameters ``gp`` of ``vehicle_loads``/``vehicle_rates``:
+        """The per-vehicle runtime parameters ``gp`` of ``vehicle_kinematics``/``vehicle_loads``:
         speed and the modes' span and shape data."""
         return np.concatenate([[speed], *(np.reshape(modal[k], -1) for k in ("start", "length", "H_g", "shape_data"))])
 
@@ -316,43 +326,43 @@ class CoupledModel:
         return res
 
     # ------------------------------------------------------------ symbolic build
-    def _rail_terms(self, V, Xc, Xon, q, qd, qdd, prm):
-        """Per vehicle: the rail motion at its points and the maps of its forces (SX)."""
-        return rail_terms(self.iface, self.vmodes, self.torsion_coupling, V, Xc, Xon, q, qd, qdd, prm)
-
-    def _magnet_rate(self, V, Xc, Xon, q, qd, prm):
-        """The girder's part of the rail velocity under each magnet (contact point), for
-        kinds that read it (``iface.in_mag_zd``): d/dt w(Xc + x) = Z qd + V Z' q."""
-        iface, modes = self.iface, self.vmodes
-        hg = ca.vertcat(*modes.mode_hg(prm)).T
-        xm = Xc + ca.DM(iface.magnet_x)
-        Sm = modes.shapes(CASADI, xm, (0, 1), x_on=Xon + ca.DM(iface.magnet_x), params=prm)
-        twist = self.torsion_coupling == "consistent"
-        Z0, Z1 = (rail_maps(CASADI, *Sm[o], ca.DM(iface.magnet_y), hg, twist)[0] for o in (0, 1))
-        return ca.mtimes(Z0, qd) + V * ca.mtimes(Z1, q)
-
-    def _loads(self, xv, Xc, Xon, q, qd, ui, prm, V, rail):
-        """``(Q, u)``: the modal loads of one vehicle and its inputs without the sensor
-        accelerations (SX) from its ``rail`` terms (:func:`rail_terms`); on a rigid track
-        ``Q`` is empty and ``u`` the irregularity."""
+    def _forces(self, xv, q, qd, ui, R, D):
+        """``(Q, u)`` of one vehicle at one stage (SX): its modal loads and its inputs, the
+        sensor accelerations without their ``phi q''`` term, from the rows ``R``
+        and span data ``D`` (:class:`RailRows`); the magnet forces read the inputs without
+        sensor accelerations.
+        On a rigid track ``Q`` is empty and ``u`` the irregularity."""
         if self.nm == 0:
             return ca.SX(0, 1), ca.SX(ui)
-        iface, vf = self.iface, self.vehicle
-        rz_m, ry_m, rz_s, rzd_s, rzdd_s, load_z, load_y = rail
+        iface, vf, rows = self.iface, self.vehicle, self.rows
+        rz_m, ry_m, rz_s, rzd_s, acc_s, rzd_m = rows.motion(R, D, q, qd)
         g_disp = ca.SX.zeros(self.nu, 1)
         g_disp[iface.in_mag_z.tolist()] = rz_m
         g_disp[iface.in_sen_z.tolist()] = rz_s
         g_disp[iface.in_sen_zd.tolist()] = rzd_s
         if iface.lateral:
             g_disp[iface.in_mag_y.tolist()] = ry_m
-        if len(iface.in_mag_zd):
-            g_disp[iface.in_mag_zd.tolist()] = self._magnet_rate(V, Xc, Xon, q, qd, prm)
+        if rows.rate:
+            g_disp[iface.in_mag_zd.tolist()] = rzd_m
         u = ui + g_disp
         Fz = vf.outputs(xv, u, iface.out_force_z, ca.DM(iface.magnet_weight))  # the weight rides on the girder
-        Q = ca.mtimes(load_z.T, Fz)
-        if iface.lateral:
-            Q = Q + ca.mtimes(load_y.T, vf.outputs(xv, u, iface.out_force_y))
-        return Q, u
+        Fy = vf.outputs(xv, u, iface.out_force_y) if iface.lateral else None
+        Q = rows.loads(R, D, q, Fz, Fy, (rz_m, ry_m))
+        g_acc = ca.SX.zeros(self.nu, 1)
+        g_acc[iface.in_sen_zdd.tolist()] = acc_s
+        return Q, u + g_acc
+
+    def _rates(self, xv, qdd, up, R, D, dsym, record: bool):
+        """``[x' (, v_ctrl) (, y)]`` of one vehicle at one stage (SX) from its inputs ``up``
+        of :meth:`_forces` completed by the sensors' ``phi q''``; ``y`` the recorded outputs."""
+        uf = up
+        if self.nm > 0 and len(self.iface.in_sen_zdd):
+            g_acc = ca.SX.zeros(self.nu, 1)
+            g_acc[self.iface.in_sen_zdd.tolist()] = self.rows.sensor_acc(R, D, qdd)
+            uf = up + g_acc
+        ufull, vc = self._delayed_input(xv, uf, dsym)
+        outs = [self.vehicle.rates(xv, ufull)] + ([vc] if dsym else [])
+        return outs + ([self.vehicle.outputs(xv, ufull, self.rec_rows)] if record else [])
 
     def _delay_symbols(self):
         """Inputs of the delayed vehicle functions: buffer, step-start controller voltage,
@@ -381,7 +391,6 @@ class CoupledModel:
     def _build(self) -> None:
         nx, nu, nm = self.nx, self.nu, self.vmodes.n_modes  # a vehicle sees the modes of vmodes
         nS = self.vmodes.n_units
-        vf = self.vehicle
 
         # symbols of one vehicle
         xv = ca.SX.sym("x", nx)
@@ -393,32 +402,50 @@ class CoupledModel:
         prm = {"start": ca.SX.sym("start", nS), "length": ca.SX.sym("length", nS), "H_g": ca.SX.sym("H_g", nS),
                "shape_data": ca.SX.sym("shape_data", sum(self.vmodes.data_sizes))}
         gp = ca.vertcat(V, prm["start"], prm["length"], prm["H_g"], prm["shape_data"])
-        rail = self._rail_terms(V, Xc, Xon, q, qd, qdd, prm) if nm > 0 else None
-        Q, u = self._loads(xv, Xc, Xon, q, qd, ui, prm, V, rail)
-        g_acc = ca.SX.zeros(nu, 1)
-        if nm > 0:
-            g_acc[self.iface.in_sen_zdd.tolist()] = rail[4]
-        kap = vf.kappa
-        self.vehicle_loads_k = ca.Function(
-            "vehicle_loads", [xv, Xc, Xon, q, qd, ui, gp, kap], [Q, u],
-            ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp", "kappa"], ["Q", "u"], _SX_OPTS)
+        # once per distinct time: the rows; once per step: the span data; at every stage:
+        # their products with q, q', q''
+        self.rows = RailRows(self.iface, self.vmodes, self.torsion_coupling) if nm > 0 else None
+        rows = self.rows.evaluate(Xc, prm) if nm > 0 else ca.SX(0, 1)
+        data = self.rows.span_data(V, Xon, prm) if nm > 0 else ca.SX(0, 1)
+        self.vehicle_kinematics = ca.Function("vehicle_kinematics", [Xc, gp], [rows], ["Xc", "gp"], ["R"], _SX_OPTS)
+        self.vehicle_span = ca.Function("vehicle_span", [Xon, gp], [data], ["Xc_on", "gp"], ["D"], _SX_OPTS)
+        R, D = ca.SX.sym("R", rows.sparsity()), ca.SX.sym("D", data.numel())
+        kap = self.vehicle.kappa
+        self.vehicle_forces = ca.Function("vehicle_forces", [xv, q, qd, ui, R, D, kap], list(self._forces(
+            xv, q, qd, ui, R, D)), ["x", "q", "qd", "u_irr", "R", "D", "kappa"], ["Q", "u_part"], _SX_OPTS)
         up = ca.SX.sym("u_part", nu)
-        g_acc_f = ca.Function("g_acc", [Xc, Xon, q, qd, qdd, gp], [g_acc])
-        uf = up + g_acc_f(Xc, Xon, q, qd, qdd, gp)
         dsym = self._delay_symbols()
-        ufull, vc = self._delayed_input(xv, uf, dsym)
-        xdot = vf.rates(xv, ufull)
-        yrec = vf.outputs(xv, ufull, self.rec_rows)
-        names = ["x", "Xc", "Xc_on", "q", "qd", "qdd", "u_part", "gp", "kappa"] + ["buf", "v0", "w"][:len(dsym)]
-        ins = [xv, Xc, Xon, q, qd, qdd, up, gp, kap] + dsym
-        self.vehicle_rates = ca.Function("vehicle_rates", ins, [xdot] + ([vc] if dsym else []), names,
-                                         ["xdot"] + (["v_ctrl"] if dsym else []), _SX_OPTS)
-        # the recorded outputs are needed once per step only, not at every RK4 stage
-        self.vehicle_outputs = ca.Function("vehicle_outputs", ins, [yrec], names, ["y"], _SX_OPTS)
-        for fun in (self.vehicle_loads_k, self.vehicle_rates, self.vehicle_outputs):
+        names = ["x", "qdd", "u_part", "R", "D", "kappa"] + ["buf", "v0", "w"][:len(dsym)]
+        ins = [xv, qdd, up, R, D, kap] + dsym
+        outs = ["xdot"] + (["v_ctrl"] if dsym else [])
+        self.vehicle_rates = ca.Function("vehicle_rates", ins, self._rates(xv, qdd, up, R, D, dsym, False), names,
+                                         outs, _SX_OPTS)
+        # the recorded outputs are needed at the first stage of a step only
+        self.vehicle_rates_rec = ca.Function("vehicle_rates_rec", ins, self._rates(xv, qdd, up, R, D, dsym, True),
+                                             names, outs + ["y"], _SX_OPTS)
+        for fun in (self.vehicle_kinematics, self.vehicle_span, self.vehicle_forces, self.vehicle_rates,
+                    self.vehicle_rates_rec):
             if fun.has_free():
                 raise RuntimeError(f"internal error: {fun.name()} has free variables")
         self._build_coupled()
+
+    @property
+    def vehicle_loads_k(self) -> ca.Function:
+        """``(x, Xc, Xc_on, q, qd, u_irr, gp, kappa) -> (Q, u)``: one vehicle's modal loads
+        and inputs (:meth:`_forces`) at centre ``Xc``, "on a span" decided at ``Xc_on``, for
+        the girder data ``gp`` (:meth:`girder_parameters`) and controller entries ``kappa``:
+        the rows, the span data and the forces of one stage in one function."""
+        if not hasattr(self, "_vehicle_loads_k"):
+            names = ["x", "q", "qd", "u_irr"]
+            ins = [ca.SX.sym(n, *self.vehicle_forces.size_in(i)) for i, n in enumerate(names)]
+            Xc, Xon = ca.SX.sym("Xc"), ca.SX.sym("Xc_on")
+            gp = ca.SX.sym("gp", *self.vehicle_kinematics.size_in(1))
+            kap = ca.SX.sym("kappa", *self.vehicle_forces.size_in(6))
+            out = self.vehicle_forces(*ins, self.vehicle_kinematics(Xc, gp), self.vehicle_span(Xon, gp), kap)
+            x, q, qd, ui = ins
+            self._vehicle_loads_k = ca.Function("vehicle_loads", [x, Xc, Xon, q, qd, ui, gp, kap], list(out),
+                                                ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp", "kappa"], ["Q", "u"])
+        return self._vehicle_loads_k
 
     def _split_state(self, X):
         """``(x, buffers, q, q')`` of the coupled state (x: nx x Nv, buffers: n_buf x Nv)."""
@@ -426,25 +453,43 @@ class CoupledModel:
         Xe = ca.reshape(X[:nxe * Nv], nxe, Nv)
         return Xe[:self.nx, :], Xe[self.nx:, :], X[nxe * Nv:nxe * Nv + nm], X[nxe * Nv + nm:]
 
-    def _rhs_parts(self, X, t, t_on, U, P, v0=None, w=None):
-        """The coupled right-hand side at a stage: ``(Xdot, Y, G, v_ctrl)`` (MX)."""
-        nu, nm, Nv = self.nu, self.nm, self.n_vehicles
-        pp = self._split_p(P)
-        gpm = ca.vertcat(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
-        Xv, Bv, qm, qdm = self._split_state(X)
-        Xcs = (pp["X0"] + pp["V"] * t).T  # 1 x Nv
-        Xons = (pp["X0"] + pp["V"] * t_on).T
-        Um = ca.reshape(U, nu, Nv)
+    def _context(self, P) -> dict:
+        """What every stage of a step reads from the runtime parameters ``P`` (MX): the
+        blocks ``pp``, the slots' girder data ``gp`` and the ``gather``/``scatter`` maps
+        between the window's modes and the slots'."""
+        pp, Nv = self._split_p(P), self.n_vehicles
         if self.vehicle_units is None:  # every slot sees every mode
-            gather, scatter, gpv = (lambda v: v), ca.sum2, gpm
+            gather, scatter = (lambda v: v), ca.sum2
+            gpv = ca.vertcat(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
         else:  # each slot sees its own units (runtime selection)
             maps = SlotMaps(self.modes, self.vehicle_units, Nv, pp["select"])
             gather, scatter = maps.gather, maps.scatter
             gpv = maps.unit_data(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
-        qv, qdv = gather(qm), gather(qdm)
-        Qall, Upart = self.vehicle_loads_k.map(Nv, "serial")(Xv, Xcs, Xons, qv, qdv, Um, gpv, pp["kappa"])
+        return {"pp": pp, "gp": gpv, "gather": gather, "scatter": scatter}
+
+    def _rows_at(self, ctx: dict, t):
+        """The slots' rows (:class:`RailRows`) at time ``t``."""
+        pp = ctx["pp"]
+        return self.vehicle_kinematics.map(self.n_vehicles, "serial")((pp["X0"] + pp["V"] * t).T, ctx["gp"])
+
+    def _span_at(self, ctx: dict, t_on):
+        """The slots' span data (:meth:`RailRows.span_data`), "on a span" decided at ``t_on``."""
+        pp = ctx["pp"]
+        return self.vehicle_span.map(self.n_vehicles, "serial")((pp["X0"] + pp["V"] * t_on).T, ctx["gp"])
+
+    def _stage(self, ctx: dict, X, U, R, D, v0=None, w=None, record: bool = False):
+        """The coupled right-hand side at one RK4 stage from the slots' rows ``R`` and span
+        data ``D`` (MX): ``(Xdot, Y, G, v_ctrl)``; ``Y`` (the recorded outputs) only with
+        ``record``."""
+        nu, nm, Nv = self.nu, self.nm, self.n_vehicles
+        Xv, Bv, qm, qdm = self._split_state(X)
+        gather = ctx["gather"]
+        Um = ca.reshape(U, nu, Nv)
+        kap = ctx["pp"]["kappa"]
+        Qall, Upart = self.vehicle_forces.map(Nv, "serial")(Xv, gather(qm), gather(qdm), Um, R, D, kap)
         if nm > 0:
-            qddm = scatter(Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
+            pp = ctx["pp"]
+            qddm = ctx["scatter"](Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
         else:
             qddm = ca.MX(0, 1)
         extra = []
@@ -453,12 +498,18 @@ class CoupledModel:
             v0 = ca.MX.zeros(nl, Nv) if v0 is None else v0
             w = ca.DM(np.eye(self.n_delay + 2)[:, 0]) if w is None else w  # the undelayed loop
             extra = [Bv, v0, w]
-        args = [Xv, Xcs, Xons, qv, qdv, gather(qddm), Upart, gpv, pp["kappa"]] + extra
-        rates = self.vehicle_rates.map(Nv, "serial")(*args)
-        Xdot, vc = (rates[0], rates[1]) if self.n_delay else (rates, None)
-        Y = self.vehicle_outputs.map(Nv, "serial")(*args)
+        fun = self.vehicle_rates_rec if record else self.vehicle_rates
+        outs = fun.map(Nv, "serial")(Xv, gather(qddm), Upart, R, D, kap, *extra)
+        outs = outs if isinstance(outs, (list, tuple)) else [outs]
+        Xdot, vc = outs[0], (outs[1] if self.n_delay else None)
         Xdot_ext = ca.vertcat(Xdot, ca.MX.zeros(self.n_buf, Nv)) if self.n_delay else Xdot
-        return ca.vertcat(ca.vec(Xdot_ext), qdm, qddm), ca.vec(Y), ca.vertcat(qm, qddm), vc
+        Y = ca.vec(outs[-1]) if record else None
+        return ca.vertcat(ca.vec(Xdot_ext), qdm, qddm), Y, ca.vertcat(qm, qddm), vc
+
+    def _rhs_parts(self, X, t, t_on, U, P, v0=None, w=None, record: bool = False):
+        """The coupled right-hand side at a stage: ``(Xdot, Y, G, v_ctrl)`` (MX)."""
+        ctx = self._context(P)
+        return self._stage(ctx, X, U, self._rows_at(ctx, t), self._span_at(ctx, t_on), v0, w, record)
 
     def _build_coupled(self) -> None:
         """The coupled right-hand side (MX, vehicles mapped), the recorder and one RK4 step."""
@@ -468,7 +519,8 @@ class CoupledModel:
         U = ca.MX.sym("U", nu * Nv)
         P = ca.MX.sym("P", self.n_p)
         dl = [ca.MX.sym("v0", self.model.n_loops, Nv), ca.MX.sym("w", M + 2)] if M else []
-        xd, Y, G, vc = self._rhs_parts(X, t, t_on, U, P, *dl)
+        xd, _, _, vc = self._rhs_parts(X, t, t_on, U, P, *dl)
+        _, Y, G, _ = self._rhs_parts(X, t, t_on, U, P, *dl, record=True)
         names = ["X", "t", "t_on", "U", "P"] + ["v0", "w"][:len(dl)]
         self._rhs_on = ca.Function("coupled_rhs_on", [X, t, t_on, U, P] + dl, [xd] + ([vc] if M else []), names,
                                    ["Xdot"] + (["v_ctrl"] if M else []))
@@ -491,38 +543,49 @@ class CoupledModel:
         if self.step.has_free():
             raise RuntimeError("internal error: coupled_step has free variables")
 
-    def _build_step(self) -> ca.Function:
-        """One RK4 step (with the delay line's per-step weights ``W`` when there is one)."""
+    def _build_step(self, n_block: int = 1) -> ca.Function:
+        """``n_block`` RK4 steps chained (``coupled_step`` for one), with the delay line's
+        per-step weights ``W`` when there is one: inputs ``X``, ``t``, ``h`` (1 x n_block),
+        ``U0``, ``Uh``, ``U1`` ((nu*Nv) x n_block), ``P`` (, ``W``); outputs the state after
+        the last step and ``Y``, ``G`` at the start of each.  The rows are evaluated once per
+        distinct time: a step's second and third stages share theirs, and a step starts
+        from the rows its predecessor in the block ended with."""
         nu, Nv, M = self.nu, self.n_vehicles, self.n_delay
         X = ca.MX.sym("X", self.n_state)
-        t = ca.MX.sym("t")
+        t, h = ca.MX.sym("t", 1, n_block), ca.MX.sym("h", 1, n_block)
         P = ca.MX.sym("P", self.n_p)
-        U0, Uh, U1 = (ca.MX.sym(n, nu * Nv) for n in ("U0", "Uh", "U1"))
-        h = ca.MX.sym("h")
-        W = ca.MX.sym("W", 3 * (M + 2) + 1) if M else None
+        U0, Uh, U1 = (ca.MX.sym(n, nu * Nv, n_block) for n in ("U0", "Uh", "U1"))
+        W = ca.MX.sym("W", 3 * (M + 2) + 1, n_block) if M else None
+        ctx = self._context(P)
+        R, Xn, Ys, Gs = self._rows_at(ctx, t[0]), X, [], []
+        for k in range(n_block):
+            Xn, R, Y, G = self._rk4(ctx, Xn, t[k], h[k], U0[:, k], Uh[:, k], U1[:, k], R, W[:, k] if M else None)
+            Ys.append(Y)
+            Gs.append(G)
+        ins, names = [X, t, h, U0, Uh, U1, P], ["X", "t", "h", "U0", "Uh", "U1", "P"]
+        if M:
+            ins, names = ins + [W], names + ["W"]
+        return ca.Function("coupled_step" if n_block == 1 else f"coupled_steps_{n_block}", ins,
+                           [Xn, ca.horzcat(*Ys), ca.horzcat(*Gs)], names, ["Xn", "Y", "G"])
+
+    def _rk4(self, ctx: dict, X, t, h, U0, Uh, U1, R0, W):
+        """One RK4 step from the rows ``R0`` at ``t``: ``(X_next, rows at t + h, Y, G)``."""
+        M, Nv = self.n_delay, self.n_vehicles
         ws = [W[k * (M + 2):(k + 1) * (M + 2)] for k in range(3)] if M else [None] * 3
         # every stage decides "on a span" at mid-step: with the support crossings made step
         # boundaries (simulation.timeline) the right-hand side is then smooth over each
         # step, and a crossing that falls exactly on a step start is on the right side
         tm = t + 0.5 * h
-        if M:
-            z = ca.MX.zeros(self.model.n_loops, Nv)
-            slope1, vc1 = self._rhs_on(X, t, tm, U0, P, z, ws[0])
-            Y0, G0 = self._rec_on(X, t, tm, U0, P, z, ws[0])
-            rhs = lambda Xs, ts, Us, w: self._rhs_on(Xs, ts, tm, Us, P, vc1, w)[0]  # noqa: E731
-        else:
-            slope1, vc1 = self._rhs_on(X, t, tm, U0, P), None
-            Y0, G0 = self._rec_on(X, t, tm, U0, P)
-            rhs = lambda Xs, ts, Us, w: self._rhs_on(Xs, ts, tm, Us, P)  # noqa: E731
-        slope2 = rhs(X + 0.5 * h * slope1, tm, Uh, ws[1])
-        slope3 = rhs(X + 0.5 * h * slope2, tm, Uh, ws[1])
-        slope4 = rhs(X + h * slope3, t + h, U1, ws[2])
+        Rm, R1 = self._rows_at(ctx, tm), self._rows_at(ctx, t + h)
+        D = self._span_at(ctx, tm)
+        z = ca.MX.zeros(self.model.n_loops, Nv) if M else None
+        slope1, Y0, G0, vc1 = self._stage(ctx, X, U0, R0, D, z, ws[0], record=True)
+        rhs = lambda Xs, Us, Rs, w: self._stage(ctx, Xs, Us, Rs, D, vc1, w)[0]  # noqa: E731
+        slope2 = rhs(X + 0.5 * h * slope1, Uh, Rm, ws[1])
+        slope3 = rhs(X + 0.5 * h * slope2, Uh, Rm, ws[1])
+        slope4 = rhs(X + h * slope3, U1, R1, ws[2])
         Xn = X + h / 6.0 * (slope1 + 2 * slope2 + 2 * slope3 + slope4)
-        ins, names = [X, t, h, U0, Uh, U1, P], ["X", "t", "h", "U0", "Uh", "U1", "P"]
-        if M:
-            Xn = self._push(Xn, vc1, W[-1])
-            ins, names = ins + [W], names + ["W"]
-        return ca.Function("coupled_step", ins, [Xn, Y0, G0], names, ["Xn", "Y", "G"])
+        return (self._push(Xn, vc1, W[-1]) if M else Xn), R1, Y0, G0
 
     def _push(self, Xn, vc1, push):
         """The state after a step with each delay buffer shifted by the step-start
@@ -573,15 +636,17 @@ class CoupledModel:
     def model_hash(self) -> str:
         """Hash of the exact step function (its serialised CasADi graph holds every constant
         of the vehicle but the controller entries, which are runtime data, and the
-        structure), the CasADi version and the platform."""
+        structure), the steps per block of a chunk, the CasADi version and the platform."""
         if not hasattr(self, "_hash"):
             h = hashlib.sha256(self.step.serialize().encode())
-            h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
+            h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}|block {STEP_BLOCK}".encode())
             self._hash = h.hexdigest()[:20]
         return self._hash
 
     def chunk(self, n_steps: int, compiled: bool | None = None) -> ca.Function:
-        """``n_steps`` RK4 steps chained by ``mapaccum``: inputs ``X`` (initial state),
+        """``n_steps`` RK4 steps chained by ``mapaccum`` (blocks of :data:`STEP_BLOCK`
+        steps, or of the largest power of two below it that divides ``n_steps``, in which
+        each step starts from the rows its predecessor ended with): inputs ``X`` (initial state),
         ``t`` and ``h`` (1 x n), ``U0, Uh, U1`` ((nu*Nv) x n), ``P`` (and with a delay line
         ``W``, (3 (capacity + 2) + 1) x n); outputs ``X_end`` (state after the last step),
         ``Y`` (recorded vehicle outputs) and ``G`` (``[q; q'']`` of the girder), both at the
@@ -590,7 +655,9 @@ class CoupledModel:
         if key in self._chunks:
             return self._chunks[key]
         name = f"maglev_{self.model_hash()}_{n_steps}"
-        accum = self.step.mapaccum(name + "_steps", n_steps, [0], [0])
+        n_block = next(b for b in (STEP_BLOCK, 4, 2, 1) if n_steps % b == 0)
+        block = self.step if n_block == 1 else self._build_step(n_block)
+        accum = block.mapaccum(name + "_steps", n_steps // n_block, [0], [0])
         ins = [ca.MX.sym(n, *self.step.size_in(i)) if i in (0, 6) else
                ca.MX.sym(n, self.step.size_in(i)[0], n_steps)
                for i, n in enumerate(self.step.name_in())]
@@ -604,6 +671,206 @@ class CoupledModel:
         return fun
 
 
+class NumpyCall:
+    """A CasADi function with dense inputs and outputs called on NumPy arrays through its
+    evaluation buffer (``Function.buffer``): the arrays are handed over as memory, without
+    the element-by-element conversion of an ordinary call (measured on the base case's
+    chunk of 128 steps: 2.9 ms of conversion against 2.1 ms of compiled evaluation).
+
+    ``call(*args)`` returns the outputs as NumPy arrays of the function's output shapes; an
+    argument must hold exactly the input's number of elements (column-major, as CasADi
+    reads it: a (rows x n) array, or a vector for a column).  Each thread has its own
+    buffer."""
+
+    def __init__(self, fun: ca.Function):
+        for i in range(fun.n_in()):
+            if not fun.sparsity_in(i).is_dense():
+                raise ValueError(f"{fun.name()}: input {fun.name_in(i)} is sparse; expected dense inputs")
+        for i in range(fun.n_out()):
+            if not fun.sparsity_out(i).is_dense():
+                raise ValueError(f"{fun.name()}: output {fun.name_out(i)} is sparse; expected dense outputs")
+        self.fun = fun
+        self._sizes = [fun.nnz_in(i) for i in range(fun.n_in())]
+        self._shapes = [fun.size_out(i) for i in range(fun.n_out())]
+        self._local = threading.local()
+
+    def __call__(self, *args) -> tuple:
+        if len(args) != len(self._sizes):
+            raise ValueError(f"{self.fun.name()}: {len(args)} arguments, expected {len(self._sizes)}")
+        loc = self._local
+        if not hasattr(loc, "buf"):
+            loc.buf, loc.run = self.fun.buffer()
+        ins = []
+        for i, (a, n) in enumerate(zip(args, self._sizes)):
+            v = np.asarray(a, dtype=float)
+            v = np.ascontiguousarray(v.T).reshape(-1) if v.ndim == 2 else np.ascontiguousarray(v).reshape(-1)
+            if v.size != n:
+                raise ValueError(f"{self.fun.name()}: argument {self.fun.name_in(i)} has {v.size} values, "
+                                 f"expected {n}")
+            ins.append(v)
+            loc.buf.set_arg(i, memoryview(v))
+        outs = [np.empty(r * c) for r, c in self._shapes]
+        for i, o in enumerate(outs):
+            loc.buf.set_res(i, memoryview(o))
+        loc.run()
+        return tuple(o.reshape(c, r).T for o, (r, c) in zip(outs, self._shapes))
+
+
+class RailRows:
+    """The kinematic rows of one vehicle on girder modes, split by what they depend on.
+
+    The mode shapes at the vehicle's points depend on its position only, not on the state:
+    :meth:`evaluate` gives them once per distinct time (an RK4 step has three: t, t + h/2,
+    t + h) as one packed matrix ``R``, the *rows*: the section shapes ``w, v, theta`` of
+    every mode and their x-derivatives (orders 1, 2 where the chain rule of Eqs.
+    (32b)-(32c) needs them) at the *distinct* positions of the magnets and of the sensors
+    (paired left and right points share one), unmasked.  What holds for a whole step is the
+    *span data* ``D`` of :meth:`span_data`: the speed, the units' ``H_g`` and the span
+    locator of every distinct point on every unit, decided at ``Xon``.
+
+    Every stage computes the products (:meth:`motion`, :meth:`sensor_acc`, :meth:`loads`):
+    each unit's section motion at each distinct point (e.g. ``on (w q)`` over the unit's
+    modes, ``V on (w' q)``), then the rail motion of every point by
+    :func:`~maglev_ctrl.guideway.modal.rail_maps` applied to those (the map is linear; its
+    columns are then units, ``H_g`` the unit's).  The modal loads ``Q = Z^T F_z + Y^T F_y``
+    (Eq. 33) are the exact transpose of the same computation (reverse-mode differentiation
+    of ``F . r(q)`` in ``q``).  With ``torsion_coupling = "paper"`` the rail motion leaves
+    the twist out and the loads keep it (Eq. 32a)."""
+
+    def __init__(self, iface, modes: ModalModel, torsion_coupling: str):
+        self.modes = modes
+        self.twist = torsion_coupling == "consistent"
+        self.lateral = bool(iface.lateral)
+        self.rate = len(iface.in_mag_zd) > 0  # kinds that read the rail velocity at the magnets
+        x_m, idx_m = np.unique(np.asarray(iface.magnet_x, float), return_inverse=True)
+        x_s, idx_s = np.unique(np.asarray(iface.sensor_x, float), return_inverse=True)
+        self.x = {"m": x_m, "s": x_s}
+        self.ey = {"m": np.asarray(iface.magnet_y, float), "s": np.asarray(iface.sensor_y, float)}
+        self.idx = {"m": idx_m.tolist(), "s": idx_s.tolist()}
+        self.units = [[m.index for m in modes.modes if m.span == u] for u in range(modes.n_units)]
+        # the blocks of R: "<points><component><order>"; theta only where it acts
+        twist = {"m": self.lateral or bool(np.any(self.ey["m"] != 0)), "s": bool(np.any(self.ey["s"] != 0))}
+        comps = {"m": "W" + "V" * self.lateral, "s": "W"}
+        self.orders = {"m": (0, 1) if self.rate else (0,), "s": (0, 1, 2) if len(x_s) else ()}
+        self._at, i = {}, 0
+        for pts in ("m", "s"):
+            for o in self.orders[pts]:
+                for c in comps[pts][:1 if o else None] + "T" * twist[pts]:
+                    self._at[f"{pts}{c}{o}"] = slice(i, i + len(self.x[pts]))
+                    i += len(self.x[pts])
+        self.n_rows = i
+        nS = modes.n_units
+        self.n_data = 1 + nS + (len(x_m) + len(x_s)) * nS  # V, H_g, the locators
+
+    # ------------------------------------------------------------ per time, per step
+    def evaluate(self, Xc, prm):
+        """The packed rows ``R`` (n_rows x n_modes, SX, structurally sparse) of a vehicle
+        whose centre is at ``Xc``, for the modes' runtime parameters ``prm`` (``start``,
+        ``length``, ``H_g``, ``shape_data``): each unit's shapes, unmasked."""
+        out: dict = {}
+        for pts, orders in self.orders.items():
+            for u in range(self.modes.n_units):
+                S = self.modes.unit_shapes(CASADI, u, Xc + ca.DM(self.x[pts]) - prm["start"][u], orders, prm)
+                for o in orders:
+                    for c, M in zip("WVT", S[o]):
+                        key = f"{pts}{c}{o}"
+                        out[key] = M if key not in out else out[key] + M
+        return ca.vertcat(*(out[name] for name in self._at))
+
+    def span_data(self, V, Xon, prm):
+        """The span data ``D`` of a step: ``[V; H_g (per unit); on]``, ``on`` the span
+        locator (:func:`~maglev_ctrl.guideway.modal.on_unit`) of every distinct magnet and
+        sensor position on every unit, decided with the vehicle centre at ``Xon``."""
+        on = [on_unit(Xon + ca.DM(self.x[pts]), prm["start"][u], prm["length"][u])
+              for pts in ("m", "s") for u in range(self.modes.n_units)]
+        return ca.vertcat(V, prm["H_g"], *on)
+
+    def _unpack(self, D):
+        """``(V, H_g, {points: on (n_points x n_units)})`` of the span data."""
+        nS, n_m, n_s = self.modes.n_units, len(self.x["m"]), len(self.x["s"])
+        on_m = ca.reshape(D[1 + nS:1 + nS + n_m * nS], n_m, nS)
+        on_s = ca.reshape(D[1 + nS + n_m * nS:], n_s, nS)
+        return D[0], D[1:1 + nS], {"m": on_m, "s": on_s}
+
+    def block(self, R, name: str):
+        """One block of the packed rows (None when the rows leave it out)."""
+        return R[self._at[name], :] if name in self._at else None
+
+    # ------------------------------------------------------------ per stage
+    def _sections(self, R, D, pts: str, comp: str, terms):
+        """Per point of ``pts`` (rows, each point of the interface) and unit (columns) the
+        section motion ``on sum_o c_o V^o R_o v_o`` of component ``comp`` over the ``(order,
+        vector[, factor c])`` entries of ``terms``; None when the rows hold no such block."""
+        V, _, on = self._unpack(D)
+        cols, any_block = [], False
+        for u, iu in enumerate(self.units):
+            acc = ca.SX(len(self.x[pts]), 1)
+            for o, v, *c in terms:
+                M = self.block(R, f"{pts}{comp}{o}")
+                if M is not None:
+                    any_block = True
+                    term = ca.mtimes(M[:, iu], v[iu])
+                    factor = c[0] * V ** o if c else V ** o
+                    acc = acc + (term if o == 0 and not c else factor * term)
+            cols.append(on[pts][:, u] * acc)
+        return ca.horzcat(*cols)[self.idx[pts], :] if any_block else None
+
+    def _rail(self, R, D, pts: str, terms, twist: bool):
+        """Rail motion ``(vertical, lateral)`` at every magnet (``pts`` "m") or sensor ("s")
+        from the section motions of ``terms``, through ``rail_maps``."""
+        w = self._sections(R, D, pts, "W", terms)
+        zero = ca.SX(*w.shape)
+        v, T = (self._sections(R, D, pts, c, terms) for c in "VT")
+        Z, Y = rail_maps(CASADI, w, zero if v is None else v, zero if T is None else T, ca.DM(self.ey[pts]),
+                         self._unpack(D)[1], twist)
+        return ca.sum2(Z), ca.sum2(Y)
+
+    def motion(self, R, D, q, qd):
+        """The rail motion of one stage that needs no ``q''``: ``(rz_m, ry_m, rz_s, rzd_s,
+        acc_s, rzd_m)``: the vertical and lateral rail displacement under the magnets, the
+        vertical displacement and velocity under the sensors, the sensors' acceleration
+        without its ``phi q''`` term (``2 V phi' q' + V^2 phi'' q``) and, for kinds that
+        read it, the rail velocity under the magnets (else None)."""
+        rz_m, ry_m = self._rail(R, D, "m", [(0, q)], self.twist)
+        rzd_m = self._rail(R, D, "m", [(0, qd), (1, q)], self.twist)[0] if self.rate else None
+        if not self.orders["s"]:
+            return rz_m, ry_m, ca.SX(0, 1), ca.SX(0, 1), ca.SX(0, 1), rzd_m
+        rz_s = self._rail(R, D, "s", [(0, q)], self.twist)[0]
+        rzd_s = self._rail(R, D, "s", [(0, qd), (1, q)], self.twist)[0]
+        acc_s = self._rail(R, D, "s", [(1, qd, 2.0), (2, q)], self.twist)[0]
+        return rz_m, ry_m, rz_s, rzd_s, acc_s, rzd_m
+
+    def sensor_acc(self, R, D, qdd):
+        """The ``phi q''`` term of the sensors' rail acceleration."""
+        if not self.orders["s"]:
+            return ca.SX(0, 1)
+        return self._rail(R, D, "s", [(0, qdd)], self.twist)[0]
+
+    def loads(self, R, D, q, Fz, Fy, motion=None):
+        """The modal loads ``Q = Z^T F_z + Y^T F_y`` of the magnet forces (Eq. 33, the twist
+        always loaded): the transpose of the rail map at the magnets, by reverse-mode
+        differentiation of ``F_z . r_z(q) + F_y . r_y(q)`` in ``q`` (``motion``: the
+        ``(rz_m, ry_m)`` of :meth:`motion`, reused when the rail motion keeps the twist)."""
+        rz, ry = motion if motion is not None and self.twist else self._rail(R, D, "m", [(0, q)], True)
+        if self.lateral:
+            return ca.jtimes(ca.vertcat(rz, ry), q, ca.vertcat(Fz, Fy), True)
+        return ca.jtimes(rz, q, Fz, True)
+
+    def load_maps(self, R, D, mode_hg):
+        """The maps ``(load_z, load_y)`` (n_magnets x n_modes) whose transposes turn magnet
+        forces into modal loads (the twist always in; ``mode_hg`` the H_g of each mode's
+        unit, a row): the matrices of :meth:`loads`."""
+        _, _, on = self._unpack(D)
+        mask = ca.SX(len(self.x["m"]), self.modes.n_modes)
+        for u, iu in enumerate(self.units):
+            mask[:, iu] = ca.repmat(on["m"][:, u], 1, len(iu))
+        S = {c: None if self.block(R, f"m{c}0") is None else (mask * self.block(R, f"m{c}0"))[self.idx["m"], :]
+             for c in "WVT"}
+        zero = ca.SX(len(self.idx["m"]), self.modes.n_modes)
+        return rail_maps(CASADI, S["W"], zero if S["V"] is None else S["V"], zero if S["T"] is None else S["T"],
+                         ca.DM(self.ey["m"]), mode_hg)
+
+
 def rail_terms(iface, modes: ModalModel, torsion_coupling: str, V, Xc, Xon, q, qd, qdd, prm):
     """The kinematic rows of one vehicle on the girder modes (SX expressions): the rail
     displacement under its magnets (vertical, lateral), the rail displacement, velocity and
@@ -611,21 +878,14 @@ def rail_terms(iface, modes: ModalModel, torsion_coupling: str, V, Xc, Xon, q, q
     maps ``load_z``, ``load_y`` whose transposes turn magnet forces into modal loads.
     ``Xc`` is the vehicle centre, ``Xon`` the position at which "on a span" is decided,
     ``prm`` the modes' runtime ``start``, ``length``, ``H_g``, ``shape_data`` symbols.
-    The compiled kernel and the coupled linear analysis both read this one definition."""
-    twist = torsion_coupling == "consistent"
-    hg = ca.vertcat(*modes.mode_hg(prm)).T
-    xm, xs = Xc + ca.DM(iface.magnet_x), Xc + ca.DM(iface.sensor_x)
-    Sm = modes.shapes(CASADI, xm, (0,), x_on=Xon + ca.DM(iface.magnet_x), params=prm)[0]
-    Ss = modes.shapes(CASADI, xs, (0, 1, 2), x_on=Xon + ca.DM(iface.sensor_x), params=prm)
-    ey_m, ey_s = ca.DM(iface.magnet_y), ca.DM(iface.sensor_y)
-    load_z, load_y = rail_maps(CASADI, *Sm, ey_m, hg)  # transposed by the caller: the modal loads
-    Zm, Ym = rail_maps(CASADI, *Sm, ey_m, hg, twist)
-    Z0, Z1, Z2 = (rail_maps(CASADI, *Ss[o], ey_s, hg, twist)[0] for o in (0, 1, 2))
-    # sensors: chain rule of Eqs. (32b)-(32c)
-    rz_s = ca.mtimes(Z0, q)
-    rzd_s = ca.mtimes(Z0, qd) + V * ca.mtimes(Z1, q)
-    rzdd_s = ca.mtimes(Z0, qdd) + 2 * V * ca.mtimes(Z1, qd) + V ** 2 * ca.mtimes(Z2, q)
-    return ca.mtimes(Zm, q), ca.mtimes(Ym, q), rz_s, rzd_s, rzdd_s, load_z, load_y
+    The compiled kernel and the coupled linear analysis both read this one definition:
+    the kernel through its parts (:class:`RailRows`: the rows once per distinct time, their
+    products at every stage), the analysis through this composition of them."""
+    rows = RailRows(iface, modes, torsion_coupling)
+    R, D = rows.evaluate(Xc, prm), rows.span_data(V, Xon, prm)
+    rz_m, ry_m, rz_s, rzd_s, acc_s, _ = rows.motion(R, D, q, qd)
+    load_z, load_y = rows.load_maps(R, D, ca.vertcat(*modes.mode_hg(prm)).T)
+    return rz_m, ry_m, rz_s, rzd_s, acc_s + rows.sensor_acc(R, D, qdd), load_z, load_y
 
 
 # --------------------------------------------------------------------------- ground solver
