@@ -37,6 +37,7 @@ from .standstill import parked_vehicle_offsets
 __all__ = ["FixedStepLoop", "CHUNK", "GROUND_CHUNK", "sigint_deferred"]
 
 CHUNK = 128  # steps per compiled call; a coupled segment's last call is padded with h = 0 steps
+INPUT_BLOCK = 16  # chunks whose inputs are evaluated in one call (each evaluation has a fixed cost)
 GROUND_CHUNK = 2048
 FAR = -1e7  # an empty vehicle slot sits here, far from every span and at rest
 
@@ -164,9 +165,10 @@ class FixedStepLoop:
         self.progress(n1 - self.n_girder)
         self.n_girder = n1
 
-    def _chunk_inputs(self, ts, hs, j, k, act, K):
-        """Step times, lengths and the (slot-padded) inputs of one compiled chunk."""
-        nu = self.plan.model.n_inputs
+    @staticmethod
+    def _chunk_times(ts, hs, j, k):
+        """Step times and lengths of one compiled chunk (k steps from step j, padded with
+        h = 0 steps) and the times of its inputs (start, middle and end of every step)."""
         tt = np.zeros(CHUNK)
         hh = np.zeros((1, CHUNK))  # padded steps have h = 0
         tt[:k], hh[0, :k] = ts[j:j + k], hs[j:j + k]
@@ -174,10 +176,25 @@ class FixedStepLoop:
         t_in = np.empty(2 * CHUNK + 1)
         t_in[0:-1:2], t_in[1::2], t_in[-1] = tt, tt + 0.5 * hh[0], tt[-1] + hh[0, -1]
         t_in[2:-1:2] = tt[1:]
-        Ua = self.inputs(t_in, act)
-        Uf = np.zeros((nu * K, Ua.shape[1]))
-        Uf[:Ua.shape[0]] = Ua
-        return tt, hh, Uf
+        return tt, hh, t_in
+
+    def _chunk_inputs(self, ts, hs, j, act, K):
+        """The next chunks from step j (up to :data:`INPUT_BLOCK`): for each ``(j, k, tt,
+        hh, U0, Uh, U1)`` with the (slot-padded) inputs at its step starts, middles and
+        ends; the inputs of all of them come from one evaluation."""
+        specs = []
+        while j < len(ts) and len(specs) < INPUT_BLOCK:
+            k = min(CHUNK, len(ts) - j)
+            specs.append((j, k, *self._chunk_times(ts, hs, j, k)))
+            j += k
+        Ua = self.inputs(np.concatenate([sp[4] for sp in specs]), act)
+        n_in, rows = 2 * CHUNK + 1, self.plan.model.n_inputs * K
+        out = []
+        for b, (jj, k, tt, hh, _) in enumerate(specs):
+            Uf = np.zeros((rows, n_in))
+            Uf[:Ua.shape[0]] = Ua[:, b * n_in:(b + 1) * n_in]
+            out.append((jj, k, tt, hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2]))
+        return out
 
     def _parameters(self, cm, win, seg, speed: float) -> np.ndarray:
         """The runtime parameters of a segment: its vehicles in the first slots (the others
@@ -193,40 +210,46 @@ class FixedStepLoop:
     def coupled_segment(self, seg) -> None:
         """Vehicles ``seg.active`` and the modes of the segment's girder window together over
         steps [n0, n1); the other modes take the same steps unloaded."""
-        plan, rec = self.plan, self.rec
-        act, K = seg.active, plan.timeline.slots
+        plan, act, K = self.plan, seg.active, self.plan.timeline.slots
         win, cm, chunk = self.kernels[seg.first_unit]
-        h, nx, nm, n_rec = plan.sc.dt_s, self.nxe, plan.n_modes, cm.n_rec
-        idx, free, nw = win.index, win.free, cm.nm
+        nx, idx = self.nxe, win.index
         P = self._parameters(cm, win, seg, plan.sc.speed)
         ts, hs, on_grid = plan.timeline.substeps(seg.n0, seg.n1, act)
         j = 0
         while j < len(ts):
-            self._check()
-            k = min(CHUNK, len(ts) - j)
-            tt, hh, Uf = self._chunk_inputs(ts, hs, j, k, act, K)
-            Xin = np.concatenate([*(self.xv[i] for i in act), np.zeros(nx * (K - len(act))), self.q[idx],
-                                  self.qd[idx]])
-            extra = [self.delay.weights(tt, hh[0], np.r_[on_grid[j:j + k], np.zeros(CHUNK - k, bool)])] \
-                if self.delay else []
-            Xe, Y, G = chunk(Xin, tt[None, :], hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2], P, *extra)
-            keep = np.flatnonzero(on_grid[j:j + k])
-            Xe, Y, G = Xe.ravel(), Y[:, keep], G[:, keep]
-            qf, qdf, Qf, QDDf = win.free_steps.run(self.q[free], self.qd[free], hs[j:j + k])
-            if len(keep):
-                n = int(round(ts[j + keep[0]] / h))
-                for s, i in enumerate(act):
-                    rec.store_vehicle(i, n, Y[s * n_rec:(s + 1) * n_rec])
-                Q, QDD = np.empty((nm, len(keep))), np.empty((nm, len(keep)))
-                Q[idx], QDD[idx], Q[free], QDD[free] = G[:nw], G[nw:], Qf[:, keep], QDDf[:, keep]
-                rec.store_girder(n, Q, QDD)
-            self.q[idx], self.qd[idx] = Xe[nx * K:nx * K + nw], Xe[nx * K + nw:]
-            self.q[free], self.qd[free] = qf, qdf
-            for s, i in enumerate(act):
-                self.xv[i] = Xe[s * nx:(s + 1) * nx]
+            for j, k, tt, hh, U0, Uh, U1 in self._chunk_inputs(ts, hs, j, act, K):
+                self._check()
+                Xin = np.concatenate([*(self.xv[i] for i in act), np.zeros(nx * (K - len(act))), self.q[idx],
+                                      self.qd[idx]])
+                extra = [self.delay.weights(tt, hh[0], np.r_[on_grid[j:j + k], np.zeros(CHUNK - k, bool)])] \
+                    if self.delay else []
+                Xe, Y, G = chunk(Xin, tt[None, :], hh, U0, Uh, U1, P, *extra)  # NumPy in, NumPy out
+                self._store_chunk(seg, win, cm, Xe.ravel(), Y, G, ts, hs, on_grid, j, k)
             j += k
-            n_next = seg.n1 if j >= len(ts) else int(round(ts[j] / h)) + (0 if on_grid[j] else 1)
-            for i in act:
-                self.done_v[i] = n_next
-            self.progress((n_next - self.n_girder) * (1 + len(act)))
-            self.n_girder = n_next
+
+    def _store_chunk(self, seg, win, cm, Xe, Y, G, ts, hs, on_grid, j, k) -> None:
+        """Record one chunk's steps on the grid, advance the free modes alike and take its
+        end state."""
+        plan, rec, act, K = self.plan, self.rec, seg.active, self.plan.timeline.slots
+        h, nx, nm, n_rec = plan.sc.dt_s, self.nxe, plan.n_modes, cm.n_rec
+        idx, free, nw = win.index, win.free, cm.nm
+        keep = np.flatnonzero(on_grid[j:j + k])
+        Y, G = Y[:, keep], G[:, keep]
+        qf, qdf, Qf, QDDf = win.free_steps.run(self.q[free], self.qd[free], hs[j:j + k])
+        if len(keep):
+            n = int(round(ts[j + keep[0]] / h))
+            for s, i in enumerate(act):
+                rec.store_vehicle(i, n, Y[s * n_rec:(s + 1) * n_rec])
+            Q, QDD = np.empty((nm, len(keep))), np.empty((nm, len(keep)))
+            Q[idx], QDD[idx], Q[free], QDD[free] = G[:nw], G[nw:], Qf[:, keep], QDDf[:, keep]
+            rec.store_girder(n, Q, QDD)
+        self.q[idx], self.qd[idx] = Xe[nx * K:nx * K + nw], Xe[nx * K + nw:]
+        self.q[free], self.qd[free] = qf, qdf
+        for s, i in enumerate(act):
+            self.xv[i] = Xe[s * nx:(s + 1) * nx]
+        j += k
+        n_next = seg.n1 if j >= len(ts) else int(round(ts[j] / h)) + (0 if on_grid[j] else 1)
+        for i in act:
+            self.done_v[i] = n_next
+        self.progress((n_next - self.n_girder) * (1 + len(act)))
+        self.n_girder = n_next
