@@ -12,14 +12,16 @@ replaced:
    60 modes (20 per family), layout.units = [{type = "continuous", ...}].
 
 The figure is the median wall time of ``Simulation.run()`` after the compiled code is built
-(``timing['run_s']``: the integration, without building/compiling).  The timed runs of the
-two cases alternate, so a change of the machine's load hits both alike.  The continuous
-unit's layout is 50 m longer, so its coupled phase lasts 50 m / V longer: the per-step cost
-of the coupled phase is printed too, and the split of each run into its compiled coupled
-steps (the compiled chunk timed alone, per step, times the steps it runs, padding
-included) and the rest (ground steps, inputs, recording), from which follows the coupled
-step the continuous unit may cost for the run ratio to stay below 2.  Target (issue 13):
-the run ratio < 2.
+(``timing['run_s']``: the integration, without building/compiling), and beside it the
+median process CPU time of the whole ``run()`` (result assembly included), which a loaded
+machine distorts less.  The timed runs of the two cases alternate, so a change of the
+machine's load hits both alike.  The continuous unit's layout is 50 m longer, so its
+coupled phase lasts 50 m / V longer: the per-step cost of the coupled phase is printed
+too, and the split of each run's CPU time into its compiled coupled steps (the compiled
+chunk timed alone in CPU time, called as the run loop calls it, per step, times the steps
+it runs, padding included) and the rest (ground steps, inputs, recording, assembly), from
+which follows the coupled step the continuous unit may cost for the CPU ratio to stay
+below 2.  Target (issue 13): the run ratio < 2.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import time
 import numpy as np
 
 from maglev_ctrl.config.load import load_config
+from maglev_ctrl.simulation.kernel import NumpyCall
 from maglev_ctrl.simulation.run_loop import CHUNK
 from maglev_ctrl.simulation.simulate import Simulation
 
@@ -63,9 +66,10 @@ class Case:
         self.cpu.append(time.process_time() - c0)
 
     def chunk_step_s(self, repeat: int) -> float:
-        """Median wall time per step of one compiled chunk call (CHUNK steps) on the span."""
+        """Median CPU time per step of one compiled chunk call (CHUNK steps) on the span,
+        through :class:`~maglev_ctrl.simulation.kernel.NumpyCall` as the run loop calls it."""
         cm = self.sim.coupled_model()
-        chunk = cm.chunk(CHUNK)
+        chunk = NumpyCall(cm.chunk(CHUNK))
         sc = self.cfg.scenario
         x0 = float(self.sim.plan.X0[0])
         P = cm.parameter_vector(sc.speed, [x0] + [-1e7] * (cm.n_vehicles - 1), self.sim.modal_parameters)
@@ -75,15 +79,21 @@ class Case:
         args = (np.zeros(cm.n_state), t_on + sc.dt_s * np.arange(CHUNK)[None, :], np.full((1, CHUNK), sc.dt_s),
                 U, U, U, P)
         times = []
+        chunk(*args)
         for _ in range(repeat):
-            t0 = time.perf_counter()
-            chunk(*args)
-            times.append(time.perf_counter() - t0)
+            t0 = time.process_time()
+            for _ in range(4):
+                chunk(*args)
+            times.append((time.process_time() - t0) / 4)
         return statistics.median(times) / CHUNK
 
     @property
     def run_s(self) -> float:
         return statistics.median(self.runs)
+
+    @property
+    def cpu_s(self) -> float:
+        return statistics.median(self.cpu)
 
 
 def main() -> None:
@@ -98,23 +108,23 @@ def main() -> None:
     step = {c.name: c.chunk_step_s(5 * args.repeat) for c in cases}
     for c in cases:
         coupled = step[c.name] * c.calls * CHUNK
-        print(f"{c.name:<24} {c.sim.modes.n_modes:3d} modes  run {c.run_s:7.3f} s (median of {args.repeat})  "
-              f"first build {c.build_s:6.1f} s  coupled steps {c.steps} ({c.calls} chunks of {CHUNK})  "
-              f"compiled step {1e3 * step[c.name]:.3f} ms: coupled {coupled:.3f} s + rest {c.run_s - coupled:.3f} s")
+        print(f"{c.name:<24} {c.sim.modes.n_modes:3d} modes  run {c.run_s:7.3f} s wall, {c.cpu_s:.3f} s CPU "
+              f"(median of {args.repeat})  first build {c.build_s:6.1f} s  coupled steps {c.steps} ({c.calls} "
+              f"chunks of {CHUNK})  compiled step {1e3 * step[c.name]:.4f} ms CPU: coupled {coupled:.3f} s + "
+              f"rest {c.cpu_s - coupled:.3f} s of CPU")
     print(f"run ratio continuous(60 modes) / simple(30 modes) = {cont.run_s / simple.run_s:.2f} (target < 2)")
-    cpu = statistics.median(cont.cpu) / statistics.median(simple.cpu)
     print(f"  in process CPU time of the whole run() (assembling the result included; less sensitive to a "
-          f"loaded machine): {cpu:.2f} "
-          f"({statistics.median(cont.cpu):.3f} s against {statistics.median(simple.cpu):.3f} s)")
+          f"loaded machine): {cont.cpu_s / simple.cpu_s:.2f} ({cont.cpu_s:.3f} s against {simple.cpu_s:.3f} s)")
     # the 75 m unit is coupled 2.4 times as many steps as the 25 m span; the ground steps
     # (cheap, exact RK4 map) are counted in both run times, so this ratio is an upper bound
     print(f"per coupled step: {cont.run_s / cont.steps / (simple.run_s / simple.steps):.2f} "
           f"({1e3 * cont.run_s / cont.steps:.2f} ms against {1e3 * simple.run_s / simple.steps:.2f} ms)")
-    # run_c = rest_c + n_c t_c < 2 run_s  <=>  t_c < (2 run_s - rest_c) / n_c
+    # cpu_c = rest_c + n_c t_c < 2 cpu_s  <=>  t_c < (2 cpu_s - rest_c) / n_c
     n_c = cont.calls * CHUNK
-    allowed = (2 * simple.run_s - (cont.run_s - step[cont.name] * n_c)) / n_c
-    print(f"compiled step ratio: {step[cont.name] / step[simple.name]:.2f}; a run ratio < 2 allows the continuous "
-          f"unit's compiled step up to {1e3 * allowed:.3f} ms ({allowed / step[simple.name]:.2f} x the simple span's)")
+    allowed = (2 * simple.cpu_s - (cont.cpu_s - step[cont.name] * n_c)) / n_c
+    print(f"compiled step ratio: {step[cont.name] / step[simple.name]:.2f}; a CPU ratio < 2 allows the continuous "
+          f"unit's compiled step up to {1e3 * allowed:.4f} ms ({allowed / step[simple.name]:.2f} x the simple "
+          f"span's; negative: the rest alone exceeds twice the simple span's run)")
 
 
 if __name__ == "__main__":
