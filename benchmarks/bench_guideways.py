@@ -18,7 +18,7 @@ machine distorts less.  The timed runs of the two cases alternate, so a change o
 machine's load hits both alike.  The continuous unit's layout is 50 m longer, so its
 coupled phase lasts 50 m / V longer: the per-step cost of the coupled phase is printed
 too, and the split of each run's CPU time into its compiled coupled steps (the compiled
-chunk timed alone in CPU time, called as the run loop calls it, per step, times the steps
+chunk timed alone in CPU time, called as the run loop calls it (through its buffer), per step, times the steps
 it runs, padding included) and the rest (ground steps, inputs, recording, assembly), from
 which follows the coupled step the continuous unit may cost for the CPU ratio to stay
 below 2.  Target (issue 13): the run ratio < 2.
@@ -33,7 +33,7 @@ import time
 import numpy as np
 
 from maglev_ctrl.config.load import load_config
-from maglev_ctrl.simulation.kernel import NumpyCall
+from maglev_ctrl.simulation.numpy_call import numpy_call
 from maglev_ctrl.simulation.run_loop import CHUNK
 from maglev_ctrl.simulation.simulate import Simulation
 
@@ -67,9 +67,9 @@ class Case:
 
     def chunk_step_s(self, repeat: int) -> float:
         """Median CPU time per step of one compiled chunk call (CHUNK steps) on the span,
-        through :class:`~maglev_ctrl.simulation.kernel.NumpyCall` as the run loop calls it."""
+        through :func:`~maglev_ctrl.simulation.numpy_call.numpy_call` as the run loop calls it."""
         cm = self.sim.coupled_model()
-        chunk = NumpyCall(cm.chunk(CHUNK))
+        chunk = numpy_call(cm.chunk(CHUNK))
         sc = self.cfg.scenario
         x0 = float(self.sim.plan.X0[0])
         P = cm.parameter_vector(sc.speed, [x0] + [-1e7] * (cm.n_vehicles - 1), self.sim.modal_parameters)

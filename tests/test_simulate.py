@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from maglev_ctrl.simulation.kernel import GroundSolver, NumpyCall
+from maglev_ctrl.simulation.kernel import GroundSolver
 from maglev_ctrl.guideway.girder import point_load_static_response
 from maglev_ctrl.config.params import ParameterError, default_params
 from maglev_ctrl.simulation.results import SimulationResult
@@ -198,30 +198,6 @@ def test_ground_solver_equals_compiled_step(short):
     assert np.abs(Y).max() > 0
     np.testing.assert_allclose(np.array(Y2), Y, atol=1e-9 * np.abs(Y).max())
     np.testing.assert_allclose(np.array(Xe).ravel()[:cm.nx], x_end, atol=1e-9 * np.abs(x_end).max())
-
-
-@pytest.mark.parametrize("compiled", [True, False])
-def test_numpy_call_returns_the_ordinary_call(short, compiled):
-    """NumpyCall (the chunk fed through its evaluation buffer, as the run loop calls it)
-    returns exactly the outputs of an ordinary call, compiled and in CasADi's VM, with the
-    vehicle on the span; an argument of the wrong size is refused."""
-    sim = Simulation(short.scenario())
-    cm = sim.coupled_model()
-    n, h, V = 128, sim.sc.dt_s, sim.sc.speed
-    x0 = float(sim.plan.X0[0])
-    t = (float(sim.layout.span_starts[0]) + 8.0 - x0) / V + h * np.arange(n)[None, :]
-    rng = np.random.default_rng(7)
-    X = 1e-4 * rng.standard_normal(cm.n_state)
-    U0, Uh, U1 = (1e-4 * rng.standard_normal((cm.nu, n)) for _ in range(3))
-    args = (X, t, np.full((1, n), h), U0, Uh, U1, cm.parameter_vector(V, [x0], sim.modal_parameters))
-    chunk = cm.chunk(n, compiled)
-    ref = [np.array(v) for v in chunk(*args)]
-    got = NumpyCall(chunk)(*args)
-    assert np.abs(ref[2]).max() > 0  # the girder moves
-    for a, b in zip(ref, got):
-        np.testing.assert_array_equal(b, a.reshape(b.shape))
-    with pytest.raises(ValueError, match="values, expected"):
-        NumpyCall(chunk)(X[:-1], *args[1:])
 
 
 def test_uncompiled_path_gives_the_same_result(short):

@@ -55,7 +55,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import sys
-import threading
 from typing import Sequence
 
 import casadi as ca
@@ -69,7 +68,7 @@ from .window import SlotMaps
 
 __all__ = ["CoupledModel", "GroundSolver", "CompiledGround", "VehicleFunction", "DelayLine", "delay_capacity",
            "rail_terms", "coupled_model", "ground_solver", "HalfStepInputs", "TORSION_COUPLINGS", "INTERPOLATION_POINTS"]
-__all__ += ["RailRows", "NumpyCall", "STEP_BLOCK"]  # the coupled step's parts
+__all__ += ["RailRows", "STEP_BLOCK"]  # the coupled step's parts
 
 TORSION_COUPLINGS = ("consistent", "paper")  # guideway.torsion_coupling: twist fed back to the rail, or not
 
@@ -669,51 +668,6 @@ class CoupledModel:
         fun = codegen.compiled(acc, name, what) if want else acc
         self._chunks[key] = fun
         return fun
-
-
-class NumpyCall:
-    """A CasADi function with dense inputs and outputs called on NumPy arrays through its
-    evaluation buffer (``Function.buffer``): the arrays are handed over as memory, without
-    the element-by-element conversion of an ordinary call (measured on the base case's
-    chunk of 128 steps: 2.9 ms of conversion against 2.1 ms of compiled evaluation).
-
-    ``call(*args)`` returns the outputs as NumPy arrays of the function's output shapes; an
-    argument must hold exactly the input's number of elements (column-major, as CasADi
-    reads it: a (rows x n) array, or a vector for a column).  Each thread has its own
-    buffer."""
-
-    def __init__(self, fun: ca.Function):
-        for i in range(fun.n_in()):
-            if not fun.sparsity_in(i).is_dense():
-                raise ValueError(f"{fun.name()}: input {fun.name_in(i)} is sparse; expected dense inputs")
-        for i in range(fun.n_out()):
-            if not fun.sparsity_out(i).is_dense():
-                raise ValueError(f"{fun.name()}: output {fun.name_out(i)} is sparse; expected dense outputs")
-        self.fun = fun
-        self._sizes = [fun.nnz_in(i) for i in range(fun.n_in())]
-        self._shapes = [fun.size_out(i) for i in range(fun.n_out())]
-        self._local = threading.local()
-
-    def __call__(self, *args) -> tuple:
-        if len(args) != len(self._sizes):
-            raise ValueError(f"{self.fun.name()}: {len(args)} arguments, expected {len(self._sizes)}")
-        loc = self._local
-        if not hasattr(loc, "buf"):
-            loc.buf, loc.run = self.fun.buffer()
-        ins = []
-        for i, (a, n) in enumerate(zip(args, self._sizes)):
-            v = np.asarray(a, dtype=float)
-            v = np.ascontiguousarray(v.T).reshape(-1) if v.ndim == 2 else np.ascontiguousarray(v).reshape(-1)
-            if v.size != n:
-                raise ValueError(f"{self.fun.name()}: argument {self.fun.name_in(i)} has {v.size} values, "
-                                 f"expected {n}")
-            ins.append(v)
-            loc.buf.set_arg(i, memoryview(v))
-        outs = [np.empty(r * c) for r, c in self._shapes]
-        for i, o in enumerate(outs):
-            loc.buf.set_res(i, memoryview(o))
-        loc.run()
-        return tuple(o.reshape(c, r).T for o, (r, c) in zip(outs, self._shapes))
 
 
 class RailRows:
