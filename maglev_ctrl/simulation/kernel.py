@@ -64,6 +64,7 @@ from ..guideway.modal import CASADI, ModalModel, on_unit, rail_maps
 from ..vehicle.model import VehicleModel
 from . import codegen
 from .codegen import compiler_available
+from .numpy_call import numpy_call
 from .window import SlotMaps
 
 __all__ = ["CoupledModel", "GroundSolver", "CompiledGround", "VehicleFunction", "DelayLine", "delay_capacity",
@@ -920,7 +921,7 @@ class CompiledGround(HalfStepInputs):
         self.cm = coupled_model(model, 1, ModalModel([], [], ()), TORSION_COUPLINGS[0], record,
                                 delay.capacity if delay else 0)
         self.h, self.delay = h, delay
-        self.fun = self.cm.chunk(self.CHUNK, compiled)
+        self.fun = numpy_call(self.cm.chunk(self.CHUNK, compiled))  # NumPy in and out, no DM conversions
         self.P = self.cm.parameter_vector(0.0, [0.0], ModalModel([], [], ()).runtime_parameters())
 
     def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
@@ -934,8 +935,8 @@ class CompiledGround(HalfStepInputs):
             pad = [np.pad(Ux[:, j:j + k], ((0, 0), (0, K - k))) for Ux in (U0, Uh, U1)]
             extra = [self.delay.weights(tt[0], hh[0], hh[0] > 0)] if self.delay else []
             Xe, Y, _ = self.fun(x, tt, hh, *pad, self.P, *extra)
-            x = Xe.full().ravel()
-            Ys.append(Y.full()[:, :k])
+            x = Xe.ravel()
+            Ys.append(Y[:, :k])
         return x, np.hstack(Ys) if Ys else np.zeros((self.cm.n_rec, 0))
 
 
