@@ -29,9 +29,27 @@ import numpy as np
 
 from ..simulation import codegen
 
-__all__ = ["CompiledHermite", "compiled_hermite", "POINTS"]
+__all__ = ["CompiledHermite", "compiled_hermite", "quintic_basis", "POINTS"]
 
 POINTS = 2048  # points per compiled call (a shorter call is padded)
+
+
+def quintic_basis(t, h):
+    """The quintic Hermite basis ``H0..H5`` at ``t`` in [0, 1) of an interval of length
+    ``h`` (``H1, H4`` times h, ``H2, H5`` times h^2): the one definition of the NumPy
+    evaluator and of the compiled one (NumPy arrays or CasADi symbols, the same operations
+    in the same order, so both give the same values bit for bit)."""
+    t2 = t * t
+    t3 = t2 * t
+    t4 = t3 * t
+    t5 = t4 * t
+    H0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
+    H1 = h * (t - 6 * t3 + 8 * t4 - 3 * t5)
+    H2 = h * h * (0.5 * t2 - 1.5 * t3 + 1.5 * t4 - 0.5 * t5)
+    H3 = 1 - H0
+    H4 = h * (-4 * t3 + 7 * t4 - 3 * t5)
+    H5 = h * h * (0.5 * t3 - t4 + 0.5 * t5)
+    return H0, H1, H2, H3, H4, H5
 
 
 class CompiledHermite:
@@ -55,16 +73,7 @@ class CompiledHermite:
         j = jf - M * (jf >= M)  # j mod M (j = M when the position rounds up to the period)
         j1 = j + 1
         j1 = j1 - M * (j1 >= M)
-        t2 = t * t
-        t3 = t2 * t
-        t4 = t3 * t
-        t5 = t4 * t
-        H0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
-        H1 = h * (t - 6 * t3 + 8 * t4 - 3 * t5)
-        H2 = h * h * (0.5 * t2 - 1.5 * t3 + 1.5 * t4 - 0.5 * t5)
-        H3 = 1 - H0
-        H4 = h * (-4 * t3 + 7 * t4 - 3 * t5)
-        H5 = h * h * (0.5 * t3 - t4 + 0.5 * t5)
+        H0, H1, H2, H3, H4, H5 = quintic_basis(t, h)
         rows = max(tops) + 3
         ja, jb = [j + r * M for r in range(rows)], [j1 + r * M for r in range(rows)]  # row r of a grid
         outs = []

@@ -51,7 +51,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..config.params import ParameterError, Params
-from .hermite import compiled_hermite
+from .hermite import compiled_hermite, quintic_basis
 
 __all__ = [
     "CHANNELS",
@@ -637,16 +637,7 @@ class IrregularityProfile(_ProfileBase):
         j &= M - 1  # M is a power of two: j mod M (j = M when the position rounds up to the period)
         j1 = j + 1
         j1 &= M - 1
-        t2 = t * t
-        t3 = t2 * t
-        t4 = t3 * t
-        t5 = t4 * t
-        H0 = 1 - 10 * t3 + 15 * t4 - 6 * t5
-        H1 = h * (t - 6 * t3 + 8 * t4 - 3 * t5)
-        H2 = h * h * (0.5 * t2 - 1.5 * t3 + 1.5 * t4 - 0.5 * t5)
-        H3 = 1 - H0
-        H4 = h * (-4 * t3 + 7 * t4 - 3 * t5)
-        H5 = h * h * (0.5 * t3 - t4 + 0.5 * t5)
+        H0, H1, H2, H3, H4, H5 = quintic_basis(t, h)
         for channel, g in grids.items():
             a, b = np.take(g, j, axis=1), np.take(g, j1, axis=1)
             for order in range(len(g) - 2):
