@@ -192,6 +192,19 @@ class PiecewiseCubic:
             raise ParameterError(f"spline derivative order {bad[0]!r}; expected 0, 1, 2 or 3")
         return {o: terms[o]() for o in orders}
 
+    def columns(self, data: np.ndarray, cols: Sequence[int]) -> tuple["PiecewiseCubic", np.ndarray]:
+        """The splines of the columns ``cols`` alone (NumPy ``data`` laid out as :attr:`data`):
+        ``(evaluator, its data)``, the coefficients copied unchanged, so that evaluating them
+        gives the same bits as those columns of the whole table at a fraction of the cost."""
+        n, cols = self.n_cols, [int(j) for j in cols]
+        blocks = np.asarray(data, dtype=float)[self.head:].reshape(self.n_int, self.block)
+        pick = [0] + [1 + p * n + j for p in range(4) for j in cols]
+        sub = object.__new__(PiecewiseCubic)
+        sub.n_int, sub.n_cols, sub.uniform, sub.head = self.n_int, len(cols), self.uniform, self.head
+        sub.block = 1 + 4 * len(cols)
+        sub.data = np.concatenate([np.asarray(data, dtype=float)[:self.head], blocks[:, pick].ravel()])
+        return sub, sub.data
+
 
 @dataclass(frozen=True, eq=False)
 class TabulatedModes:
@@ -348,8 +361,15 @@ class TabulatedModes:
         idx = self._spec_columns(specs)
         if not self.runtime_shapes and (data.numel() if hasattr(data, "numel") else np.size(data)) == 0:
             data = self._shapes.data  # numeric: compiled in as constants
-        vals = self._shapes.evaluate(ops, ops.column(xi), length, data, tuple(orders))
         col = {ci: j for j, ci in enumerate(self._shape_cols)}
+        spline = self._shapes
+        if ops.name == "numpy":  # only the columns asked for (a family's modes: a third of the table)
+            need = [col[(c, i)] for c in range(3) for i in idx if (c, i) in col]
+            if len(need) < spline.n_cols:
+                spline, data = spline.columns(data, need)
+                pos = {j: k for k, j in enumerate(need)}
+                col = {ci: pos[j] for ci, j in col.items() if j in pos}
+        vals = spline.evaluate(ops, ops.column(xi), length, data, tuple(orders))
 
         def column(o: int, c: int, i: int) -> Any:
             j = col.get((c, i))
