@@ -153,6 +153,30 @@ def test_quasi_static_reference_is_shared_but_each_result_owns_its_arrays(short)
     assert b[name][k] == pytest.approx(float(w_mid @ q), rel=1e-12)
 
 
+def test_rebuilt_tabulated_units_share_their_recovery_rows_and_static_reference(short):
+    """A continuous unit's FE modes are rebuilt for every run; runs on equal units take
+    the recovery rows and the quasi-static reference of the first (by the table's content
+    key), the reference equal to the one the first run computed to the bit; other spans get
+    their own rows."""
+    unit = {"type": "continuous", "spans": [20.0, 20.0], "elements_per_span": 16,
+            "n_modes": {"vertical": 4, "lateral": 3, "torsion": 3}}
+    sc = short.scenario(**{"irregularity.grade": "none", "layout.units": [unit]})
+    plans = [check_run(sc) for _ in range(2)]
+    plans.append(check_run(short.scenario(**{"irregularity.grade": "none",
+                                             "layout.units": [{**unit, "spans": [20.0, 22.0]}]})))
+    assert plans[0].modes.units[0] is not plans[1].modes.units[0]
+    maps = [_girder(p).maps() for p in plans]
+    name = "span1.mid.deflection"
+    assert maps[0][name][1] is maps[1][name][1]
+    assert maps[0][name][1] is not maps[2][name][1]
+    fresh = Simulation(sc).run()  # the first run on this unit computes its reference
+    again = Simulation(sc).run()
+    assert fresh.names("static_deflection")
+    for n in fresh.names("static_"):
+        np.testing.assert_array_equal(again[n], fresh[n])
+        assert again[n] is not fresh[n]
+
+
 def test_rk4_step_limit_of_each_set_of_eigenvalues():
     """The step limit found once per set of eigenvalues is that set's own: for lambda = -1
     the real stability interval of RK4 (2.7853), it scales as 1/|lambda|, and a set's limit

@@ -141,6 +141,43 @@ def test_casadi_back_end_is_the_numpy_spline(g, runtime, spans):
                 np.testing.assert_allclose(got, ref[o][c][j], atol=1e-14 * scale, rtol=0)
 
 
+@pytest.mark.parametrize("runtime", [False, True])
+@pytest.mark.parametrize("spans", [(20.0, 25.0), (22.5, 22.5)])
+def test_numpy_shapes_of_some_modes_are_the_bits_of_the_whole_table(g, runtime, spans):
+    """In NumPy only the spline columns of the asked modes are evaluated; every value and
+    derivative (orders 0 to 3) of one family, or of every other mode, is bit for bit the
+    same column of the evaluation of all the modes, on a non-uniform and a uniform grid,
+    with the coefficients compiled in or passed as runtime data; a zero column stays None."""
+    m = dataclasses.replace(_fe_modes(g, spans), runtime_shapes=runtime)
+    every = m.mode_specs()
+    xi = np.concatenate([np.random.default_rng(3).uniform(0, m.length, 300), m.x, [-1.0, m.length + 1.0]])
+    data = m.shape_data()
+    whole = m.section_shapes(NUMPY, xi, m.length, data, every, (0, 1, 2, 3))
+    subsets = [m.mode_specs(("vertical",)), m.mode_specs(("torsion",)), every[1::2]]
+    for specs in subsets:
+        part = m.section_shapes(NUMPY, xi, m.length, data, specs, (0, 1, 2, 3))
+        for o in range(4):
+            for c in range(3):
+                for j, sp in enumerate(specs):
+                    ref = whole[o][c][every.index(sp)]
+                    assert (part[o][c][j] is None) == (ref is None)
+                    if ref is not None:
+                        np.testing.assert_array_equal(part[o][c][j], ref)
+
+
+def test_content_key_is_the_tables_value(g):
+    """Tables built twice from the same girder have one content key (another source label
+    too); another frequency or another shape value gives another key."""
+    a, b = _fe_modes(g), _fe_modes(g)
+    assert a is not b and a.content_key() == b.content_key() == a.with_source("elsewhere").content_key()
+    omega = a.omega.copy()
+    omega[0] *= 1.0 + 1e-15
+    assert dataclasses.replace(a, omega=omega).content_key() != a.content_key()
+    w = a.w.copy()
+    w[5, 0] = np.nextafter(w[5, 0], np.inf)  # one ulp
+    assert dataclasses.replace(a, w=w).content_key() != a.content_key()
+
+
 def test_runtime_shapes_share_the_structure_and_constants_do_not(g):
     """Two FE girders on one mesh with different bearings: with runtime shapes they have one
     structure key (one compiled kernel) and different shape data; with the coefficients

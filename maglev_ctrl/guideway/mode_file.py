@@ -389,6 +389,26 @@ class TabulatedModes:
         """Section stiffnesses (N m^2) for moment and torque recovery."""
         return {"EI_y": self.EI_y, "EI_z": self.EI_z, "GJ": self.GJ}
 
+    def content_key(self) -> tuple:
+        """A value identity of these modes (equal for tables of the same content, whatever
+        object holds them): every field but ``source``, arrays by a digest of their bits.
+        Process-wide caches of responses key on it, since the dataclass compares by identity."""
+        key = self.__dict__.get("_content_key")
+        if key is None:
+            h = hashlib.sha256()
+            for name in self.__dataclass_fields__:
+                v = getattr(self, name)
+                if name == "source":
+                    continue
+                if isinstance(v, np.ndarray):
+                    h.update(f"{name}:{v.dtype.str}:{v.shape}".encode())
+                    h.update(np.ascontiguousarray(v).tobytes())
+                else:
+                    h.update(f"{name}={v!r};".encode())
+            key = ("tabulated", h.hexdigest())
+            object.__setattr__(self, "_content_key", key)
+        return key
+
     def structure_key(self) -> tuple:
         """What the compiled shape code depends on: the grid size and kind (uniform or not),
         the mode list and the columns that are not identically zero; the shape values are

@@ -59,8 +59,8 @@ class SharedCache:
 
 # The recovery rows of the girder points, shared by the runs of a process on the same units:
 # key = the providers themselves (equal by value, e.g. the analytic span's frozen
-# properties, or by identity), their start positions, the mode families and the points,
-# so different units or points can never meet stale rows.
+# properties or a table's content_key(), or by identity), their start positions, the mode
+# families and the points, so different units or points can never meet stale rows.
 RECOVERY_CACHE_SIZE = 8
 _RECOVERY = SharedCache(RECOVERY_CACHE_SIZE)
 # The quasi-static reference histories, shared the same way (key: the recovery key, the times,
@@ -120,9 +120,12 @@ class GirderOutputs:
         return self._rows
 
     def _key(self) -> tuple | None:
-        """What the girder points' responses depend on: the providers themselves, their start
-        positions, the mode families and the points (None when a provider cannot be a key)."""
-        key = (self.modes.units, tuple(self.modes.starts), self.modes.families, tuple(self.points()),
+        """What the girder points' responses depend on: the providers themselves (by their
+        ``content_key()`` where they have one: tabulated modes rebuilt for every run are then
+        the same key), their start positions, the mode families and the points (None when a
+        provider cannot be a key)."""
+        units = tuple(u.content_key() if hasattr(u, "content_key") else u for u in self.modes.units)
+        key = (units, tuple(self.modes.starts), self.modes.families, tuple(self.points()),
                tuple(self.check_points()))
         try:
             hash(key)
