@@ -34,9 +34,14 @@ Evaluation order inside one RK4 step:
    (the vehicle's dynamics at the controller entries ``kappa``; at the first stage also
    the recorded outputs: ``vehicle_rates_rec``).
 
+Each of these per-vehicle functions is mapped through a switch on the slot's runtime
+``occupied`` flag: an empty vehicle slot evaluates none of them (zero rows, loads and
+rates; its state stays as it is), so one kernel serves any number of vehicles up to its
+slots.
+
 Everything that changes between runs of one model (speed, time step, positions of the
-vehicles and spans, modal frequencies, damping, shape coefficients, and the controller:
-its entries ``kappa``, :func:`~maglev_ctrl.vehicle.model.controller_vector`) is a runtime
+vehicles and spans, which slots hold a vehicle, modal frequencies, damping, shape
+coefficients, and the controller: its entries ``kappa``, :func:`~maglev_ctrl.vehicle.model.controller_vector`) is a runtime
 parameter, so one compiled function serves a whole speed sweep or controller-gain sweep.
 
 The vehicle enters only through a :class:`VehicleFunction`: the vehicle's
@@ -204,6 +209,15 @@ class DelayLine:
 STEP_BLOCK = 8  # steps per block of a compiled chunk (consecutive steps share the rows at their common time)
 
 
+def _occupied_switch(fun: ca.Function) -> ca.Function:
+    """``(occupied, *inputs of fun) -> outputs of fun``: ``fun`` itself for ``occupied`` 1,
+    zeros of the same shapes for 0 (a CasADi switch: only the selected case is evaluated)."""
+    ins = [ca.SX.sym(fun.name_in(i), fun.sparsity_in(i)) for i in range(fun.n_in())]
+    empty = ca.Function(fun.name() + "_empty", ins, [ca.SX.zeros(fun.sparsity_out(i)) for i in range(fun.n_out())],
+                        fun.name_in(), fun.name_out(), _SX_OPTS)
+    return ca.Function.conditional(fun.name() + "_slot", [empty], fun)
+
+
 class CoupledModel:
     """Vehicles x girder modes, built once for a vehicle model, a number of vehicles, a
     modal structure and a list of recorded vehicle outputs.
@@ -265,6 +279,7 @@ class CoupledModel:
         if vehicle_units is not None:
             self._p_blocks.append(("select", self.n_vehicles * vehicle_units * nS))
         self._p_blocks.append(("kappa", model.n_kappa))  # the controller entries, one set for every vehicle
+        self._p_blocks.append(("occupied", self.n_vehicles))  # 1: a vehicle in the slot, 0: the slot is empty
         self.n_p = sum(n for _, n in self._p_blocks)
         self._build()
         self._chunks: dict[int, ca.Function] = {}
@@ -289,12 +304,18 @@ class CoupledModel:
         bound.model = model
         return bound
 
-    def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict, select=None) -> np.ndarray:
+    def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict, select=None,
+                         occupied: Sequence[float] | None = None) -> np.ndarray:
         """The runtime parameters: speed (m/s), vehicle start positions (m), the modes'
         :meth:`~maglev_ctrl.guideway.modal.ModalModel.runtime_parameters`, with vehicle
-        windows each slot's ``select`` (:meth:`~.window.GirderWindow.selection`), and the
-        controller entries ``kappa`` of :attr:`model`."""
-        modal = dict(modal, select=[] if select is None else select, kappa=self.model.kappa)
+        windows each slot's ``select`` (:meth:`~.window.GirderWindow.selection`), the
+        controller entries ``kappa`` of :attr:`model` and each slot's ``occupied`` flag
+        (1 or 0; None: every slot holds a vehicle).  An empty slot's vehicle functions are
+        not evaluated: it puts no load on the girder and its state keeps its value."""
+        occupied = np.ones(self.n_vehicles) if occupied is None else np.asarray(occupied, float)
+        if not np.all((occupied == 0.0) | (occupied == 1.0)):
+            raise ValueError(f"parameter occupied: {list(occupied)}, expected 0 or 1 per slot")
+        modal = dict(modal, select=[] if select is None else select, kappa=self.model.kappa, occupied=occupied)
         vals = {"V": [speed], "X0": list(X0), **{k: list(np.reshape(modal[k], -1)) for k, _ in self._p_blocks[2:]}}
         out = []
         for name, n in self._p_blocks:
@@ -427,6 +448,9 @@ class CoupledModel:
                     self.vehicle_rates_rec):
             if fun.has_free():
                 raise RuntimeError(f"internal error: {fun.name()} has free variables")
+        self._slot = {f.name(): _occupied_switch(f) for f in (self.vehicle_kinematics, self.vehicle_span,
+                                                             self.vehicle_forces, self.vehicle_rates,
+                                                             self.vehicle_rates_rec)}
         self._build_coupled()
 
     @property
@@ -467,15 +491,20 @@ class CoupledModel:
             gpv = maps.unit_data(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
         return {"pp": pp, "gp": gpv, "gather": gather, "scatter": scatter}
 
+    def _per_slot(self, ctx: dict, name: str, *args):
+        """The per-vehicle function ``name`` mapped over the slots, each slot's case chosen by
+        its ``occupied`` flag (:func:`_occupied_switch`: an empty slot runs nothing)."""
+        return self._slot[name].map(self.n_vehicles, "serial")(ctx["pp"]["occupied"].T, *args)
+
     def _rows_at(self, ctx: dict, t):
         """The slots' rows (:class:`RailRows`) at time ``t``."""
         pp = ctx["pp"]
-        return self.vehicle_kinematics.map(self.n_vehicles, "serial")((pp["X0"] + pp["V"] * t).T, ctx["gp"])
+        return self._per_slot(ctx, "vehicle_kinematics", (pp["X0"] + pp["V"] * t).T, ctx["gp"])
 
     def _span_at(self, ctx: dict, t_on):
         """The slots' span data (:meth:`RailRows.span_data`), "on a span" decided at ``t_on``."""
         pp = ctx["pp"]
-        return self.vehicle_span.map(self.n_vehicles, "serial")((pp["X0"] + pp["V"] * t_on).T, ctx["gp"])
+        return self._per_slot(ctx, "vehicle_span", (pp["X0"] + pp["V"] * t_on).T, ctx["gp"])
 
     def _stage(self, ctx: dict, X, U, R, D, v0=None, w=None, record: bool = False):
         """The coupled right-hand side at one RK4 stage from the slots' rows ``R`` and span
@@ -486,7 +515,7 @@ class CoupledModel:
         gather = ctx["gather"]
         Um = ca.reshape(U, nu, Nv)
         kap = ctx["pp"]["kappa"]
-        Qall, Upart = self.vehicle_forces.map(Nv, "serial")(Xv, gather(qm), gather(qdm), Um, R, D, kap)
+        Qall, Upart = self._per_slot(ctx, "vehicle_forces", Xv, gather(qm), gather(qdm), Um, R, D, kap)
         if nm > 0:
             pp = ctx["pp"]
             qddm = ctx["scatter"](Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
@@ -498,8 +527,8 @@ class CoupledModel:
             v0 = ca.MX.zeros(nl, Nv) if v0 is None else v0
             w = ca.DM(np.eye(self.n_delay + 2)[:, 0]) if w is None else w  # the undelayed loop
             extra = [Bv, v0, w]
-        fun = self.vehicle_rates_rec if record else self.vehicle_rates
-        outs = fun.map(Nv, "serial")(Xv, gather(qddm), Upart, R, D, kap, *extra)
+        fun = "vehicle_rates_rec" if record else "vehicle_rates"
+        outs = self._per_slot(ctx, fun, Xv, gather(qddm), Upart, R, D, kap, *extra)
         outs = outs if isinstance(outs, (list, tuple)) else [outs]
         Xdot, vc = outs[0], (outs[1] if self.n_delay else None)
         Xdot_ext = ca.vertcat(Xdot, ca.MX.zeros(self.n_buf, Nv)) if self.n_delay else Xdot
@@ -609,9 +638,10 @@ class CoupledModel:
         f = self.rhs(X, 0.0, zero_u, P)
         F = ca.Function("affine_rhs", [X], [f, ca.jacobian(f, X)])
         keep = np.ones(self.n_state, bool)  # the buffer rows have no dynamics: solved apart
-        if self.n_delay:
-            keep[:self.nx_ext * self.n_vehicles] = np.tile(np.r_[np.ones(self.nx, bool), np.zeros(self.n_buf, bool)],
-                                                           self.n_vehicles)
+        occupied = np.asarray(self._split_p(np.asarray(P, float))["occupied"]) == 1.0
+        # the rows of a vehicle (an empty slot's stay zero)
+        keep[:self.nx_ext * self.n_vehicles] = np.concatenate(
+            [np.r_[np.full(self.nx, o), np.zeros(self.n_buf, bool)] for o in occupied])
         Xs = np.zeros(self.n_state)
         for _ in range(1 if self.vehicle.linear else NEWTON_MAX_ITERATIONS):
             f0, J = (np.asarray(v) for v in F(Xs))

@@ -93,7 +93,7 @@ class FixedStepLoop:
         if plan.timeline.segments:  # one segment: the parked vehicles on their window
             seg = plan.timeline.segments[0]
             win, cm, _ = self.kernels[seg.first_unit]
-            nx, nw, K = self.nxe, cm.nm, plan.timeline.slots
+            nx, nw, K = self.nxe, cm.nm, cm.n_vehicles
             X = cm.static_state(self._parameters(cm, win, seg, 0.0))
             for s, i in enumerate(seg.active):
                 self.xv[i] = X[s * nx:(s + 1) * nx]
@@ -198,20 +198,21 @@ class FixedStepLoop:
 
     def _parameters(self, cm, win, seg, speed: float) -> np.ndarray:
         """The runtime parameters of a segment: its vehicles in the first slots (the others
-        far away), the data of its window's units and, with vehicle windows, which units
-        each slot sees."""
-        K = self.plan.timeline.slots
+        empty and far away), the data of its window's units and, with vehicle windows,
+        which units each slot sees."""
+        K, n = cm.n_vehicles, len(seg.active)
         X0pos = np.full(K, FAR)
-        X0pos[:len(seg.active)] = self.plan.X0[list(seg.active)]
+        X0pos[:n] = self.plan.X0[list(seg.active)]
         J = cm.vehicle_units
         select = None if J is None else win.selection(seg.vehicle_first, K, J)
-        return cm.parameter_vector(speed, X0pos, win.sub.runtime_parameters(), select)
+        return cm.parameter_vector(speed, X0pos, win.sub.runtime_parameters(), select, np.arange(K) < n)
 
     def coupled_segment(self, seg) -> None:
         """Vehicles ``seg.active`` and the modes of the segment's girder window together over
         steps [n0, n1); the other modes take the same steps unloaded."""
-        plan, act, K = self.plan, seg.active, self.plan.timeline.slots
+        plan, act = self.plan, seg.active
         win, cm, chunk = self.kernels[seg.first_unit]
+        K = cm.n_vehicles
         nx, idx = self.nxe, win.index
         P = self._parameters(cm, win, seg, plan.sc.speed)
         ts, hs, on_grid = plan.timeline.substeps(seg.n0, seg.n1, act)
@@ -230,7 +231,7 @@ class FixedStepLoop:
     def _store_chunk(self, seg, win, cm, Xe, Y, G, ts, hs, on_grid, j, k) -> None:
         """Record one chunk's steps on the grid, advance the free modes alike and take its
         end state."""
-        plan, rec, act, K = self.plan, self.rec, seg.active, self.plan.timeline.slots
+        plan, rec, act, K = self.plan, self.rec, seg.active, cm.n_vehicles
         h, nx, nm, n_rec = plan.sc.dt_s, self.nxe, plan.n_modes, cm.n_rec
         idx, free, nw = win.index, win.free, cm.nm
         keep = np.flatnonzero(on_grid[j:j + k])
