@@ -155,9 +155,10 @@ _COUNT = textwrap.dedent("""
 @pytest.mark.slow
 def test_compiles_once_per_window_structure(tmp_path):
     """Compiled coupled-step kernels in a fresh cache over a run sequence (2D, 300 km/h,
-    short run-in/out): one span (1 entry), two spans (a 2-unit window: +1), ten spans
-    (+0), two spans at 150 km/h (+0), three vehicles on ten spans (more vehicle slots:
-    +1) and ten spans again at 250 km/h with three vehicles (+0)."""
+    short run-in/out): one span (1 slot, 1 entry), two spans (a 2-unit window: +1), ten
+    spans (+0), two spans at 150 km/h (+0), three vehicles on ten spans (3 vehicles on a
+    4-unit window at once, a kernel of 4 slots, one empty: +1) and ten spans again at
+    250 km/h with three vehicles (+0)."""
     if compiler_available() is None:
         pytest.skip("no C compiler: nothing is compiled")
     base = {"scenario.model": "2d", "scenario.layout.run_in_m": 5.0, "scenario.layout.run_out_m": 5.0,
@@ -173,6 +174,47 @@ def test_compiles_once_per_window_structure(tmp_path):
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 2, 2, 2, 3, 3]
+
+
+_SHARED = textwrap.dedent("""
+    import json, re, sys
+    import numpy as np
+    from maglev_ctrl.config.scenario import load_scenario
+    from maglev_ctrl.simulation import simulate
+    from maglev_ctrl.simulation.codegen import cache_dir
+    runs, out = json.loads(sys.argv[1]), {}
+    simulate.MIN_KERNEL_SLOTS = 4
+    padded = [simulate.Simulation(load_scenario(overrides=ov), compiled=True).run() for ov in runs]
+    out["count"] = sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+", p.stem)) for p in cache_dir().glob("*.so"))
+    simulate.kernel_slots = lambda slots: slots  # one slot per vehicle on the window, none empty
+    exact = [simulate.Simulation(load_scenario(overrides=ov), compiled=True).run() for ov in runs]
+    out["error"] = [max(float(np.max(np.abs(a[k] - b[k])) / max(np.max(np.abs(b[k])), 1e-300))
+                        for k in b.channels if np.max(np.abs(b[k])) > 0) for a, b in zip(padded, exact)]
+    out["same_names"] = [sorted(a.channels) == sorted(b.channels) for a, b in zip(padded, exact)]
+    print(json.dumps(out))
+""")
+
+
+@pytest.mark.slow
+def test_one_vehicle_and_a_train_share_a_padded_kernel(tmp_path):
+    """With at least 4 vehicle slots per kernel, the 1-vehicle base case (2D) and a
+    3-vehicle train on the same layout (3 vehicles on the span at once) compile one
+    coupled-step library between them, and each run equals the run of a kernel with
+    exactly as many slots as vehicles on the window to 1e-12 of each channel's peak: an
+    empty slot (``occupied`` 0) puts no load on the girder and does not touch the others."""
+    if compiler_available() is None:
+        pytest.skip("no C compiler: nothing is compiled")
+    base = {"scenario.model": "2d", "scenario.layout.run_in_m": 5.0, "scenario.layout.run_out_m": 5.0}
+    runs = [base, {**base, "scenario.n_vehicles": 3, "scenario.vehicle_spacing_m": 12.1}]
+    env = {**os.environ, "MAGLEV_CTRL_CACHE": str(tmp_path), "PYTHONPATH": str(ROOT)}
+    env.pop("MAGLEV_CTRL_NO_COMPILE", None)
+    out = subprocess.run([sys.executable, "-c", _SHARED, json.dumps(runs)], env=env, capture_output=True, text=True,
+                         timeout=900)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["count"] == 1
+    assert res["same_names"] == [True, True]
+    assert max(res["error"]) <= 1e-12, res["error"]
 
 
 def test_mixed_layout_windows_of_two_structures(short):

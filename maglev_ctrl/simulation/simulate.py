@@ -59,6 +59,21 @@ INTERRUPTED = ("interrupted: the result holds the finished part ('complete = Fal
                "summary 'simulated_time_s' is the time integrated)")
 
 
+MIN_KERNEL_SLOTS = 1  # the fewest vehicle slots of a compiled coupled kernel (see kernel_slots)
+
+
+def kernel_slots(slots: int) -> int:
+    """The vehicle slots of the compiled coupled kernel for ``slots`` vehicles at most on
+    the window at once: the smallest power of two >= ``slots``, at least
+    :data:`MIN_KERNEL_SLOTS`, so that runs of different vehicle counts on the window (3 and
+    4, 5 to 8, ...) share one compiled code.  An empty slot runs no vehicle code
+    (:meth:`~.kernel.CoupledModel.parameter_vector` ``occupied``), but it still takes part
+    in the step's state vector operations: with a minimum of 4 the 1-vehicle base case
+    would share the kernel of a 3-vehicle train at about 2.5 us per empty slot and step
+    (8 % of its whole run), hence the minimum of 1."""
+    return max(MIN_KERNEL_SLOTS, 1 << max(int(slots) - 1, 0).bit_length())
+
+
 class Simulation:
     """A prepared simulation: checked (:func:`~.plan.check_run`), with its inputs ready.
     ``run()`` builds the coupled model (compiled and cached on first use) and integrates.
@@ -104,7 +119,8 @@ class Simulation:
     def coupled_model(self) -> CoupledModel | None:
         """The coupled model of every girder mode of the layout for this simulation's number
         of vehicle slots (None if no vehicle ever reaches a span).  The fixed-step run
-        integrates the same system window by window (:meth:`window_kernels`)."""
+        integrates the same system window by window (:meth:`window_kernels`), with
+        :func:`kernel_slots` slots."""
         slots = self.plan.timeline.slots
         if slots == 0:
             return None
@@ -118,12 +134,13 @@ class Simulation:
         chunk of :data:`~.run_loop.CHUNK` steps, called with NumPy arrays into NumPy arrays
         (:class:`~.numpy_call.NumpyCall`; one model and one compiled code for all windows
         of one structure).  In a window of identical units wider than one
-        vehicle's window, each vehicle slot evaluates its own units only."""
+        vehicle's window, each vehicle slot evaluates its own units only.  The kernels have
+        :func:`kernel_slots` vehicle slots, the unused ones empty (runtime flags)."""
         tl, out = self.plan.timeline, {}
         for first in sorted({seg.first_unit for seg in tl.segments}):
             win = GirderWindow(self.modes, first, tl.window_units)
             own = tl.vehicle_units if tl.vehicle_units < tl.window_units and uniform_units(win.sub) else None
-            cm = coupled_model(self.model, tl.slots, win.sub, self.p["guideway.torsion_coupling"],
+            cm = coupled_model(self.model, kernel_slots(tl.slots), win.sub, self.p["guideway.torsion_coupling"],
                                self.plan.kernel_outputs, self.plan.delay.capacity if self.plan.delay else 0,
                                vehicle_units=own)
             out[first] = (win, cm, numpy_call(cm.chunk(CHUNK, self.compiled)))
