@@ -726,6 +726,18 @@ def _route_messages(quiet: bool):
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line: its exit code (0 done, 1 physically invalid, 2 bad input, 130
+    interrupted, 3 internal error).  Called as the program (``argv`` None), SIGINT is
+    ignored once the command has returned: its work is done and its files written, and an
+    interrupt during the interpreter's shutdown would only replace the exit code by a
+    death from the signal."""
+    rc = _command(argv)
+    if argv is None:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return rc
+
+
+def _command(argv: list[str] | None) -> int:
     ap = build_parser()
     args = ap.parse_args(argv)
     args.stdout = sys.stdout

@@ -595,3 +595,19 @@ def test_every_summary_and_channel_of_a_run_is_in_the_registry(written):
     r = SimulationResult.from_npz(written / "result.npz")
     assert all(n.rsplit(".", 1)[-1] in QUANTITIES for n in r.channels)
     assert "-" not in set(r.units.values())
+
+
+def test_program_ignores_sigint_once_its_command_has_returned():
+    """Called as the program (no argv), ``main`` ignores SIGINT after the command returned
+    (an interrupt during the interpreter's shutdown would turn exit 0 into a death by the
+    signal, -2); called with an argv (a notebook, a test) it leaves the handler alone."""
+    code = ("import signal, sys\nfrom maglev_ctrl import cli\n"
+            "before = signal.getsignal(signal.SIGINT)\n"
+            "rc_lib = cli.main(['resonance', '--quiet'])\n"
+            "kept = signal.getsignal(signal.SIGINT) is before\n"
+            "sys.argv = ['maglev-ctrl', 'resonance', '--quiet']\n"
+            "rc = cli.main()\n"
+            "print(rc_lib, kept, rc, signal.getsignal(signal.SIGINT) == signal.SIG_IGN)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split()[-4:] == ["0", "True", "0", "True"], out.stdout
