@@ -174,7 +174,7 @@ def test_killed_sweep_resumes_to_the_uninterrupted_table(tmp_path):
     import sys
     import time
 
-    args = ["sweep", "--speeds", "150,250,350", "--workers", "1", *[a for b in BASE for a in ("--set", b)]]
+    args = ["sweep", "--speeds", "150:400:50", "--workers", "1", *[a for b in BASE for a in ("--set", b)]]
     out = tmp_path / "killed"
     proc = subprocess.Popen([sys.executable, "-m", "maglev_ctrl.cli", *args, "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -183,11 +183,11 @@ def test_killed_sweep_resumes_to_the_uninterrupted_table(tmp_path):
     while time.time() - t0 < 300:
         if table.exists() and len(table.read_text().splitlines()) >= 2:
             break
-        time.sleep(0.05)
+        time.sleep(0.005)
     proc.kill()
     proc.wait()
     n_before = len(table.read_text().splitlines()) - 1
-    assert 1 <= n_before < 3, n_before
+    assert 1 <= n_before < 6, n_before  # six runs: some left to resume however fast they are
     assert main([*args, "--out", str(out), "--resume"]) == 0
     assert main([*args, "--out", str(tmp_path / "through")]) == 0
 
@@ -214,3 +214,44 @@ def test_longest_first_orders_runs_by_cost():
     spec = sweep.SweepSpec((500.0, 20.0, 100.0), axes=(("scenario.n_vehicles", (1, 3)),))
     order = [(r["scenario.n_vehicles"], r["scenario.speed_kmh"]) for r in sweep.longest_first(spec, spec.runs())]
     assert order == [(3, 20.0), (1, 20.0), (3, 100.0), (1, 100.0), (3, 500.0), (1, 500.0)]
+
+
+@pytest.mark.slow
+@pytest.mark.parallel
+def test_ctrl_c_on_two_workers_keeps_whole_rows_and_resumes(tmp_path):
+    """Ctrl-C (SIGINT to the process group, as a terminal sends it) during a sweep on two
+    workers, the calling process and one spawned worker both busy with runs: exit 130, the
+    table holds whole rows only, and --resume completes it to the table of a sweep that ran
+    through (the runs of the two processes are recorded as they finish, under one lock)."""
+    import csv
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    speeds = "150:350:25"
+    args = ["sweep", "--speeds", speeds, "--workers", "2", "--quiet", *[a for b in BASE for a in ("--set", b)]]
+    out = tmp_path / "cut"
+    proc = subprocess.Popen([sys.executable, "-m", "maglev_ctrl.cli", *args, "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    table = out / "sweep.csv"
+    t0 = time.time()
+    while time.time() - t0 < 300 and proc.poll() is None:
+        if table.exists() and len(table.read_text().splitlines()) >= 3:
+            break
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode in (130, 0), err
+    assert "Traceback" not in err, err
+    with open(table, newline="") as fh:
+        cut = list(csv.DictReader(fh))
+    assert all(r["status"] == "ok" and r["wall_s"] for r in cut)  # whole rows, nothing torn
+    assert proc.returncode == 0 or len(cut) < 9
+    assert main([*args, "--out", str(out), "--resume"]) == 0
+    assert main([*args[:4], "1", *args[5:], "--out", str(tmp_path / "through")]) == 0
+    a = sweep.read_table(out / "sweep.csv")
+    b = sweep.read_table(tmp_path / "through" / "sweep.csv")
+    assert len(a) == 9
+    assert_same_tables(a, b)

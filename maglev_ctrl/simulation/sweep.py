@@ -29,11 +29,14 @@ import itertools
 import json
 import math
 import os
+import signal
+import threading
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 
@@ -342,22 +345,137 @@ def _execute(plan: SweepPlan, workers: int, client, record: Callable[[dict], Non
         for r in todo:
             record(run_one(spec, r))
     else:
-        import multiprocessing as mp
+        _run_local_pool(spec, todo, workers, record)
 
-        # one BLAS thread per worker: the workers are the parallelism (measured: with the
-        # default of one BLAS thread per core, 2 workers on 2 cores were no faster than 1)
-        saved = {k: os.environ.get(k) for k in _THREAD_VARS}
-        os.environ.update({k: "1" for k in _THREAD_VARS})
+
+class _Dispatch:
+    """The runs still to do, handed out one at a time to the calling process and to the
+    thread that keeps the worker processes fed, and the rows they bring back (recorded one
+    at a time, as each run finishes)."""
+
+    def __init__(self, spec: SweepSpec, runs: Sequence[Mapping[str, Any]], record: Callable[[dict], None]):
+        self.spec = spec
+        self._runs = iter(runs)
+        self.left = len(runs)  # runs not handed out yet
+        self._take_lock, self._record_lock = threading.Lock(), threading.Lock()
+        self._record = record
+        self.stop = threading.Event()
+        self.error: BaseException | None = None
+
+    def take(self) -> Mapping[str, Any] | None:
+        if self.stop.is_set():
+            return None
+        with self._take_lock:
+            r = next(self._runs, None)
+            self.left -= r is not None
+            return r
+
+    def record(self, row: dict) -> None:
+        with self._record_lock:
+            self._record(row)
+
+    def feed(self, ex: ProcessPoolExecutor, n_workers: int, running: Iterable = ()) -> None:
+        """Keep the ``n_workers`` processes of ``ex`` busy, starting from the futures
+        ``running``, and record each row as it comes.  While many runs are left, a worker has
+        its next run waiting in its queue (two in flight each), so it never idles while this
+        process, busy with a run of its own, takes its time to hand over the next one; near
+        the end one each, so that the last runs go to whoever is free first."""
+        running = set(running)
         try:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-                for fut in as_completed([ex.submit(run_one, spec, r) for r in todo]):
-                    record(fut.result())
-        finally:
-            for k, v in saved.items():
-                if v is None:
-                    os.environ.pop(k, None)
-                else:
-                    os.environ[k] = v
+            while True:
+                while len(running) < n_workers * (2 if self.left > 2 * n_workers else 1) \
+                        and (r := self.take()) is not None:
+                    running.add(ex.submit(_worker_run, self.spec, r))
+                if not running:
+                    return
+                done, running = wait(running, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    self.record(fut.result())
+        except BaseException as exc:  # noqa: BLE001 - handed to the calling thread, which re-raises it
+            self.error = self.error or exc
+            self.stop.set()
+            for fut in running:
+                fut.cancel()
+
+
+_IN_RUN = [False]  # in a spawned worker: True while it runs a run
+
+
+def _worker_start() -> None:
+    """Initializer of a spawned worker.  It was started with SIGINT ignored (so that a
+    Ctrl-C while it imports prints no traceback); now a Ctrl-C interrupts the run it is busy
+    with (the run stops, as in one process, and is no row), and is ignored between runs,
+    where the calling process decides (it hands out no more runs)."""
+    signal.signal(signal.SIGINT, _worker_sigint)
+
+
+def _worker_sigint(signum, frame) -> None:  # noqa: ARG001
+    if _IN_RUN[0]:
+        raise KeyboardInterrupt
+
+
+def _worker_run(spec: SweepSpec, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """:func:`run_one` in a spawned worker."""
+    _IN_RUN[0] = True
+    try:
+        return run_one(spec, overrides)
+    finally:
+        _IN_RUN[0] = False
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored within the block (main thread only: elsewhere signals are as before);
+    a process started inside inherits the disposition."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _run_local_pool(spec: SweepSpec, todo: Sequence[Mapping[str, Any]], workers: int,
+                    record: Callable[[dict], None]) -> None:
+    """The runs on ``workers`` processes: this one and ``workers - 1`` spawned ones.  This
+    process takes runs itself because it is warm (its modules imported, its compiled code
+    loaded), while a spawned process first spends about 1.4 s importing and loading before
+    its first run (0.8 s of imports, 0.6 s of first-run loading on the 2-core development
+    machine)."""
+    import multiprocessing as mp
+
+    d = _Dispatch(spec, todo, record)
+    n_spawn = workers - 1
+    # one BLAS thread per worker: the workers are the parallelism (measured: with the
+    # default of one BLAS thread per core, 2 workers on 2 cores were no faster than 1);
+    # this process's runs keep BLAS on one thread themselves (simulation.blas)
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update({k: "1" for k in _THREAD_VARS})
+    try:
+        with ProcessPoolExecutor(max_workers=n_spawn, mp_context=mp.get_context("spawn"),
+                                 initializer=_worker_start) as ex:
+            with _sigint_ignored():  # each submit starts one worker process, until there are n_spawn
+                first = [ex.submit(_worker_run, spec, r) for r in (d.take() for _ in range(n_spawn)) if r is not None]
+            feeder = threading.Thread(target=d.feed, args=(ex, n_spawn, first), name="sweep-feeder", daemon=True)
+            feeder.start()
+            try:
+                while (r := d.take()) is not None:
+                    d.record(run_one(spec, r))
+            except BaseException:
+                d.stop.set()
+                raise
+            finally:
+                feeder.join()
+            if d.error is not None:
+                raise d.error
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _typed(plan: SweepPlan, row: Mapping[str, str]) -> dict[str, Any]:
