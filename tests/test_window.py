@@ -16,7 +16,9 @@ import pytest
 
 from maglev_ctrl.guideway.modal import on_unit
 from maglev_ctrl.simulation.codegen import compiler_available
+from maglev_ctrl.simulation.kernel import coupled_model
 from maglev_ctrl.simulation.plan import check_run
+from maglev_ctrl.simulation.run_loop import FAR
 from maglev_ctrl.simulation.simulate import Simulation
 from maglev_ctrl.simulation.timeline import Timeline
 from maglev_ctrl.simulation.window import FreeRK4, GirderWindow, uniform_units
@@ -215,6 +217,38 @@ def test_one_vehicle_and_a_train_share_a_padded_kernel(tmp_path):
     assert res["count"] == 1
     assert res["same_names"] == [True, True]
     assert max(res["error"]) <= 1e-12, res["error"]
+
+
+def test_empty_slots_take_no_part_in_a_step(short):
+    """One RK4 step (2D vehicle, one span, 300 km/h, random state and inputs) of a kernel
+    of 4 slots with 2 vehicles: the vehicles' and the girder's next state and the recorded
+    outputs equal those of a 2-slot kernel to 1e-13 of their largest value, the empty
+    slots' states come out exactly as they went in and their outputs are exactly zero;
+    the occupied slots must come first."""
+    plan = check_run(short.scenario(model="2d"))
+    rng = np.random.default_rng(5)
+    out = {}
+    for K in (2, 4):
+        cm = coupled_model(plan.model, K, plan.modes, "consistent", plan.kernel_outputs)
+        x0 = plan.modes.starts[0] + np.array([12.5, 4.0] + [FAR] * (K - 2))
+        P = cm.parameter_vector(plan.sc.speed, x0, plan.modal_parameters(), None, np.arange(K) < 2)
+        X = np.concatenate([rng.normal(size=cm.nx_ext * K) * 1e-3, rng.normal(size=2 * cm.nm) * 1e-4])
+        if K == 4:
+            X[:2 * cm.nx_ext], X[4 * cm.nx_ext:] = out[2][0][:2 * cm.nx_ext], out[2][0][2 * cm.nx_ext:]
+        U = [np.concatenate([u, np.zeros(cm.nu * (K - 2))]) for u in
+             (out[2][1] if K == 4 else [rng.normal(size=cm.nu * 2) * 1e-3 for _ in range(3)])]
+        Xn, Y, _ = (np.asarray(v).ravel() for v in cm.step(X, 0.01, plan.sc.dt_s, *U, P))
+        out[K] = (X, U, Xn, Y)
+        if K == 4:
+            with pytest.raises(ValueError, match="the occupied slots first"):
+                cm.parameter_vector(plan.sc.speed, x0, plan.modal_parameters(), None, [1, 0, 1, 0])
+    (_, _, Xn2, Y2), (X4, _, Xn4, Y4) = out[2], out[4]
+    nxe, nr = cm.nx_ext, cm.n_rec
+    both = np.r_[Xn4[:2 * nxe], Xn4[4 * nxe:]]
+    np.testing.assert_allclose(both, Xn2, rtol=0, atol=1e-13 * np.abs(Xn2).max())
+    np.testing.assert_array_equal(Xn4[2 * nxe:4 * nxe], X4[2 * nxe:4 * nxe])
+    np.testing.assert_allclose(Y4[:2 * nr], Y2, rtol=0, atol=1e-13 * np.abs(Y2).max())
+    assert np.all(Y4[2 * nr:] == 0.0)
 
 
 def test_mixed_layout_windows_of_two_structures(short):

@@ -34,10 +34,15 @@ Evaluation order inside one RK4 step:
    (the vehicle's dynamics at the controller entries ``kappa``; at the first stage also
    the recorded outputs: ``vehicle_rates_rec``).
 
-Each of these per-vehicle functions is mapped through a switch on the slot's runtime
-``occupied`` flag: an empty vehicle slot evaluates none of them (zero rows, loads and
-rates; its state stays as it is), so one kernel serves any number of vehicles up to its
-slots.
+Which slots hold a vehicle is runtime data (one ``occupied`` flag per slot, the occupied
+slots first): the step, the right-hand side and the recorder are switches on the number
+``n`` of occupied slots, case ``n`` mapping the per-vehicle functions over the first
+``n`` slots only, with the RK4 stage combinations over their states alone (one C
+function per ``n``, called by every step of a block).  An empty slot evaluates nothing:
+its state passes through the step unchanged, its rates and recorded outputs are zeros
+and it puts no load on the girder, so one kernel serves any number of vehicles up to
+its slots at almost no cost per empty slot (base case, 3D, compiled chunk: 0.3 us per
+empty slot and step against 11.5 us for the occupied one).
 
 Everything that changes between runs of one model (speed, time step, positions of the
 vehicles and spans, which slots hold a vehicle, modal frequencies, damping, shape
@@ -209,15 +214,6 @@ class DelayLine:
 STEP_BLOCK = 8  # steps per block of a compiled chunk (consecutive steps share the rows at their common time)
 
 
-def _occupied_switch(fun: ca.Function) -> ca.Function:
-    """``(occupied, *inputs of fun) -> outputs of fun``: ``fun`` itself for ``occupied`` 1,
-    zeros of the same shapes for 0 (a CasADi switch: only the selected case is evaluated)."""
-    ins = [ca.SX.sym(fun.name_in(i), fun.sparsity_in(i)) for i in range(fun.n_in())]
-    empty = ca.Function(fun.name() + "_empty", ins, [ca.SX.zeros(fun.sparsity_out(i)) for i in range(fun.n_out())],
-                        fun.name_in(), fun.name_out(), _SX_OPTS)
-    return ca.Function.conditional(fun.name() + "_slot", [empty], fun)
-
-
 class CoupledModel:
     """Vehicles x girder modes, built once for a vehicle model, a number of vehicles, a
     modal structure and a list of recorded vehicle outputs.
@@ -281,6 +277,7 @@ class CoupledModel:
         self._p_blocks.append(("kappa", model.n_kappa))  # the controller entries, one set for every vehicle
         self._p_blocks.append(("occupied", self.n_vehicles))  # 1: a vehicle in the slot, 0: the slot is empty
         self.n_p = sum(n for _, n in self._p_blocks)
+        self._rk4_functions: dict[int, ca.Function] = {}  # one RK4 step of n occupied slots
         self._build()
         self._chunks: dict[int, ca.Function] = {}
 
@@ -313,8 +310,9 @@ class CoupledModel:
         (1 or 0; None: every slot holds a vehicle).  An empty slot's vehicle functions are
         not evaluated: it puts no load on the girder and its state keeps its value."""
         occupied = np.ones(self.n_vehicles) if occupied is None else np.asarray(occupied, float)
-        if not np.all((occupied == 0.0) | (occupied == 1.0)):
-            raise ValueError(f"parameter occupied: {list(occupied)}, expected 0 or 1 per slot")
+        if not np.all((occupied == 0.0) | (occupied == 1.0)) or np.any(np.diff(occupied) > 0):
+            raise ValueError(f"parameter occupied: {list(occupied)}, expected 0 or 1 per slot, the occupied "
+                             f"slots first")
         modal = dict(modal, select=[] if select is None else select, kappa=self.model.kappa, occupied=occupied)
         vals = {"V": [speed], "X0": list(X0), **{k: list(np.reshape(modal[k], -1)) for k, _ in self._p_blocks[2:]}}
         out = []
@@ -448,9 +446,6 @@ class CoupledModel:
                     self.vehicle_rates_rec):
             if fun.has_free():
                 raise RuntimeError(f"internal error: {fun.name()} has free variables")
-        self._slot = {f.name(): _occupied_switch(f) for f in (self.vehicle_kinematics, self.vehicle_span,
-                                                             self.vehicle_forces, self.vehicle_rates,
-                                                             self.vehicle_rates_rec)}
         self._build_coupled()
 
     @property
@@ -471,74 +466,110 @@ class CoupledModel:
                                                 ["x", "Xc", "Xc_on", "q", "qd", "u_irr", "gp", "kappa"], ["Q", "u"])
         return self._vehicle_loads_k
 
-    def _split_state(self, X):
-        """``(x, buffers, q, q')`` of the coupled state (x: nx x Nv, buffers: n_buf x Nv)."""
+    def _split_state(self, X, n: int):
+        """``(x, buffers, rest, q, q')`` of the coupled state with ``n`` occupied slots (the
+        first ones): x (nx x n) and buffers (n_buf x n) of those, ``rest`` the states of the
+        empty slots (passed through)."""
         nxe, Nv, nm = self.nx_ext, self.n_vehicles, self.nm
-        Xe = ca.reshape(X[:nxe * Nv], nxe, Nv)
-        return Xe[:self.nx, :], Xe[self.nx:, :], X[nxe * Nv:nxe * Nv + nm], X[nxe * Nv + nm:]
+        Xe = ca.reshape(X[:nxe * n], nxe, n)
+        return Xe[:self.nx, :], Xe[self.nx:, :], X[nxe * n:nxe * Nv], X[nxe * Nv:nxe * Nv + nm], X[nxe * Nv + nm:]
 
-    def _context(self, P) -> dict:
-        """What every stage of a step reads from the runtime parameters ``P`` (MX): the
-        blocks ``pp``, the slots' girder data ``gp`` and the ``gather``/``scatter`` maps
-        between the window's modes and the slots'."""
-        pp, Nv = self._split_p(P), self.n_vehicles
-        if self.vehicle_units is None:  # every slot sees every mode
+    def _join_state(self, xv, bv, rest, q, qd):
+        """The coupled state vector of :meth:`_split_state`'s parts."""
+        return ca.vertcat(ca.vec(ca.vertcat(xv, bv)), rest, q, qd)
+
+    def _pad(self, M, rows: int):
+        """``vec(M)`` of the ``n`` occupied slots' columns followed by the zeros of the empty
+        slots (``rows`` per slot)."""
+        n = M.size2()
+        return ca.vertcat(ca.vec(M), ca.MX.zeros(rows * (self.n_vehicles - n)))
+
+    def _by_count(self, name: str, ins: list, names: list, outs: list, case) -> ca.Function:
+        """``name(*ins) -> outs``: a switch on the number of occupied slots (the sum of the
+        ``occupied`` flags of ``P``, an input), case ``n`` being ``case(n)`` (MX outputs of
+        ``ins``, a function of the n first slots): only the occupied slots' vehicle
+        functions are evaluated."""
+        cases = [ca.Function(f"{name}_{n}", ins, case(n), names, outs) for n in range(self.n_vehicles + 1)]
+        switch = ca.Function.conditional(name + "_by_count", cases[:-1], cases[-1])
+        count = ca.sum1(self._split_p(ins[names.index("P")])["occupied"])
+        return ca.Function(name, ins, switch.call([count, *ins]), names, outs)
+
+    def _context(self, P, n: int) -> dict:
+        """What every stage of a step with ``n`` occupied slots reads from the runtime
+        parameters ``P`` (MX): the blocks ``pp``, the slots' girder data ``gp`` and the
+        ``gather``/``scatter`` maps between the window's modes and the slots'."""
+        pp = self._split_p(P)
+        gather, scatter, gpv = None, None, None
+        if n == 0:  # no vehicle: the girder alone
+            pass
+        elif self.vehicle_units is None:  # every slot sees every mode
             gather, scatter = (lambda v: v), ca.sum2
             gpv = ca.vertcat(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
         else:  # each slot sees its own units (runtime selection)
-            maps = SlotMaps(self.modes, self.vehicle_units, Nv, pp["select"])
+            J = self.vehicle_units
+            maps = SlotMaps(self.modes, J, n, pp["select"][:n * J * self.modes.n_units])
             gather, scatter = maps.gather, maps.scatter
             gpv = maps.unit_data(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
-        return {"pp": pp, "gp": gpv, "gather": gather, "scatter": scatter}
+        return {"pp": pp, "gp": gpv, "gather": gather, "scatter": scatter, "n": n}
 
     def _per_slot(self, ctx: dict, name: str, *args):
-        """The per-vehicle function ``name`` mapped over the slots, each slot's case chosen by
-        its ``occupied`` flag (:func:`_occupied_switch`: an empty slot runs nothing)."""
-        return self._slot[name].map(self.n_vehicles, "serial")(ctx["pp"]["occupied"].T, *args)
+        """The per-vehicle function ``name`` mapped over the context's occupied slots."""
+        return getattr(self, name).map(ctx["n"], "serial")(*args)
 
     def _rows_at(self, ctx: dict, t):
-        """The slots' rows (:class:`RailRows`) at time ``t``."""
-        pp = ctx["pp"]
-        return self._per_slot(ctx, "vehicle_kinematics", (pp["X0"] + pp["V"] * t).T, ctx["gp"])
+        """The occupied slots' rows (:class:`RailRows`) at time ``t`` (no columns without any)."""
+        pp, n = ctx["pp"], ctx["n"]
+        if not n:
+            return ca.MX(self.vehicle_kinematics.size1_out(0), 0)
+        return self._per_slot(ctx, "vehicle_kinematics", (pp["X0"][:n] + pp["V"] * t).T, ctx["gp"])
 
     def _span_at(self, ctx: dict, t_on):
-        """The slots' span data (:meth:`RailRows.span_data`), "on a span" decided at ``t_on``."""
-        pp = ctx["pp"]
-        return self._per_slot(ctx, "vehicle_span", (pp["X0"] + pp["V"] * t_on).T, ctx["gp"])
+        """The occupied slots' span data (:meth:`RailRows.span_data`), "on a span" decided
+        at ``t_on`` (None without any)."""
+        pp, n = ctx["pp"], ctx["n"]
+        return self._per_slot(ctx, "vehicle_span", (pp["X0"][:n] + pp["V"] * t_on).T, ctx["gp"]) if n else None
 
-    def _stage(self, ctx: dict, X, U, R, D, v0=None, w=None, record: bool = False):
-        """The coupled right-hand side at one RK4 stage from the slots' rows ``R`` and span
-        data ``D`` (MX): ``(Xdot, Y, G, v_ctrl)``; ``Y`` (the recorded outputs) only with
-        ``record``."""
-        nu, nm, Nv = self.nu, self.nm, self.n_vehicles
-        Xv, Bv, qm, qdm = self._split_state(X)
+    def _stage(self, ctx: dict, S, U, R, D, v0=None, w=None, record: bool = False):
+        """The coupled right-hand side at one RK4 stage of the state parts ``S = (x,
+        buffers, q, q')`` of the occupied slots (:meth:`_split_state`), from their rows
+        ``R`` and span data ``D`` (MX), ``U`` their inputs (nu x n): ``(x', q'', Y, v_ctrl)``;
+        ``Y`` (the recorded outputs, n_rec x n) only with ``record``."""
+        nm, n = self.nm, ctx["n"]
+        Xv, Bv, qm, qdm = S
+        pp = ctx["pp"]
+        if n == 0:
+            qddm = - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm if nm > 0 else ca.MX(0, 1)
+            return ca.MX(self.nx, 0), qddm, ca.MX(self.n_rec, 0) if record else None, None
         gather = ctx["gather"]
-        Um = ca.reshape(U, nu, Nv)
-        kap = ctx["pp"]["kappa"]
-        Qall, Upart = self._per_slot(ctx, "vehicle_forces", Xv, gather(qm), gather(qdm), Um, R, D, kap)
+        kap = pp["kappa"]
+        Qall, Upart = self._per_slot(ctx, "vehicle_forces", Xv, gather(qm), gather(qdm), U, R, D, kap)
         if nm > 0:
-            pp = ctx["pp"]
             qddm = ctx["scatter"](Qall) - 2 * pp["zeta"] * pp["omega"] * qdm - pp["omega"] ** 2 * qm
         else:
             qddm = ca.MX(0, 1)
         extra = []
         if self.n_delay:
-            nl = self.model.n_loops
-            v0 = ca.MX.zeros(nl, Nv) if v0 is None else v0
+            v0 = ca.MX.zeros(self.model.n_loops, n) if v0 is None else v0
             w = ca.DM(np.eye(self.n_delay + 2)[:, 0]) if w is None else w  # the undelayed loop
             extra = [Bv, v0, w]
         fun = "vehicle_rates_rec" if record else "vehicle_rates"
         outs = self._per_slot(ctx, fun, Xv, gather(qddm), Upart, R, D, kap, *extra)
         outs = outs if isinstance(outs, (list, tuple)) else [outs]
-        Xdot, vc = outs[0], (outs[1] if self.n_delay else None)
-        Xdot_ext = ca.vertcat(Xdot, ca.MX.zeros(self.n_buf, Nv)) if self.n_delay else Xdot
-        Y = ca.vec(outs[-1]) if record else None
-        return ca.vertcat(ca.vec(Xdot_ext), qdm, qddm), Y, ca.vertcat(qm, qddm), vc
+        return outs[0], qddm, (outs[-1] if record else None), (outs[1] if self.n_delay else None)
 
-    def _rhs_parts(self, X, t, t_on, U, P, v0=None, w=None, record: bool = False):
-        """The coupled right-hand side at a stage: ``(Xdot, Y, G, v_ctrl)`` (MX)."""
-        ctx = self._context(P)
-        return self._stage(ctx, X, U, self._rows_at(ctx, t), self._span_at(ctx, t_on), v0, w, record)
+    def _rhs_case(self, n: int, X, t, t_on, U, P, v0=None, w=None, record: bool = False):
+        """The coupled right-hand side with ``n`` occupied slots: ``(Xdot, Y, G, v_ctrl)``
+        (MX; an empty slot's rates, outputs and controller voltages are zeros)."""
+        ctx = self._context(P, n)
+        xv, bv, _, qm, qdm = self._split_state(X, n)
+        v0 = None if v0 is None else v0[:, :n]
+        xdot, qddm, Y, vc = self._stage(ctx, (xv, bv, qm, qdm), ca.reshape(U[:self.nu * n], self.nu, n),
+                                        self._rows_at(ctx, t), self._span_at(ctx, t_on), v0, w, record)
+        Xdot = self._pad(ca.vertcat(xdot, ca.MX.zeros(self.n_buf, n)), self.nx_ext)
+        nl = self.model.n_loops
+        vc = ca.horzcat(vc if n else ca.MX(nl, 0), ca.MX.zeros(nl, self.n_vehicles - n)) if self.n_delay else None
+        return ca.vertcat(Xdot, qdm, qddm), (self._pad(Y, self.n_rec) if record else None), \
+            ca.vertcat(qm, qddm), vc
 
     def _build_coupled(self) -> None:
         """The coupled right-hand side (MX, vehicles mapped), the recorder and one RK4 step."""
@@ -548,12 +579,15 @@ class CoupledModel:
         U = ca.MX.sym("U", nu * Nv)
         P = ca.MX.sym("P", self.n_p)
         dl = [ca.MX.sym("v0", self.model.n_loops, Nv), ca.MX.sym("w", M + 2)] if M else []
-        xd, _, _, vc = self._rhs_parts(X, t, t_on, U, P, *dl)
-        _, Y, G, _ = self._rhs_parts(X, t, t_on, U, P, *dl, record=True)
-        names = ["X", "t", "t_on", "U", "P"] + ["v0", "w"][:len(dl)]
-        self._rhs_on = ca.Function("coupled_rhs_on", [X, t, t_on, U, P] + dl, [xd] + ([vc] if M else []), names,
-                                   ["Xdot"] + (["v_ctrl"] if M else []))
-        self._rec_on = ca.Function("coupled_record_on", [X, t, t_on, U, P] + dl, [Y, G], names, ["Y", "G"])
+        ins, names = [X, t, t_on, U, P] + dl, ["X", "t", "t_on", "U", "P"] + ["v0", "w"][:len(dl)]
+
+        def rhs_case(n: int) -> list:
+            Xdot, _, _, vc = self._rhs_case(n, *ins)
+            return [Xdot] + ([vc] if M else [])
+
+        self._rhs_on = self._by_count("coupled_rhs_on", ins, names, ["Xdot"] + (["v_ctrl"] if M else []), rhs_case)
+        self._rec_on = self._by_count("coupled_record_on", ins, names, ["Y", "G"],
+                                      lambda n: list(self._rhs_case(n, *ins, record=True)[1:3]))
         # without a delay the loops are closed; with one, the undelayed loop (weight 1 on the
         # stage's own controller voltage): the same equilibrium, for the static state
         undelayed = [ca.DM.zeros(self.model.n_loops, Nv), ca.DM(np.eye(M + 2)[:, 0])] if M else []
@@ -576,55 +610,88 @@ class CoupledModel:
         """``n_block`` RK4 steps chained (``coupled_step`` for one), with the delay line's
         per-step weights ``W`` when there is one: inputs ``X``, ``t``, ``h`` (1 x n_block),
         ``U0``, ``Uh``, ``U1`` ((nu*Nv) x n_block), ``P`` (, ``W``); outputs the state after
-        the last step and ``Y``, ``G`` at the start of each.  The rows are evaluated once per
-        distinct time: a step's second and third stages share theirs, and a step starts
-        from the rows its predecessor in the block ended with."""
+        the last step and ``Y``, ``G`` at the start of each.  A switch on the number of
+        occupied slots (:meth:`_by_count`) runs the vehicles of those only: the states of
+        the empty slots pass through the block untouched and their ``Y`` are zeros.  The
+        rows are evaluated once per distinct time: a step's second and third stages share
+        theirs, and a step starts from the rows its predecessor in the block ended with."""
         nu, Nv, M = self.nu, self.n_vehicles, self.n_delay
         X = ca.MX.sym("X", self.n_state)
         t, h = ca.MX.sym("t", 1, n_block), ca.MX.sym("h", 1, n_block)
         P = ca.MX.sym("P", self.n_p)
-        U0, Uh, U1 = (ca.MX.sym(n, nu * Nv, n_block) for n in ("U0", "Uh", "U1"))
+        Us = [ca.MX.sym(n, nu * Nv, n_block) for n in ("U0", "Uh", "U1")]
         W = ca.MX.sym("W", 3 * (M + 2) + 1, n_block) if M else None
-        ctx = self._context(P)
-        R, Xn, Ys, Gs = self._rows_at(ctx, t[0]), X, [], []
-        for k in range(n_block):
-            Xn, R, Y, G = self._rk4(ctx, Xn, t[k], h[k], U0[:, k], Uh[:, k], U1[:, k], R, W[:, k] if M else None)
-            Ys.append(Y)
-            Gs.append(G)
-        ins, names = [X, t, h, U0, Uh, U1, P], ["X", "t", "h", "U0", "Uh", "U1", "P"]
+        ins, names = [X, t, h, *Us, P], ["X", "t", "h", "U0", "Uh", "U1", "P"]
         if M:
             ins, names = ins + [W], names + ["W"]
-        return ca.Function("coupled_step" if n_block == 1 else f"coupled_steps_{n_block}", ins,
-                           [Xn, ca.horzcat(*Ys), ca.horzcat(*Gs)], names, ["Xn", "Y", "G"])
 
-    def _rk4(self, ctx: dict, X, t, h, U0, Uh, U1, R0, W):
-        """One RK4 step from the rows ``R0`` at ``t``: ``(X_next, rows at t + h, Y, G)``."""
-        M, Nv = self.n_delay, self.n_vehicles
+        def case(n: int) -> list:
+            ctx = self._context(P, n)
+            xv, bv, rest, qm, qdm = self._split_state(X, n)
+            S, R, Ys, Gs = (xv, bv, qm, qdm), self._rows_at(ctx, t[0]), [], []
+            for k in range(n_block):
+                Uk = [ca.reshape(Ux[:nu * n, k], nu, n) for Ux in Us]
+                Rm, R1 = self._rows_at(ctx, t[k] + 0.5 * h[k]), self._rows_at(ctx, t[k] + h[k])
+                args = [*S, t[k], h[k], *Uk, R, Rm, R1, P] + ([W[:, k]] if M else [])
+                *S, Y, G = self._rk4_function(n)(*args)
+                R = R1
+                Ys.append(self._pad(Y, self.n_rec))
+                Gs.append(G)
+            return [self._join_state(S[0], S[1], rest, S[2], S[3]), ca.horzcat(*Ys), ca.horzcat(*Gs)]
+
+        return self._by_count("coupled_step" if n_block == 1 else f"coupled_steps_{n_block}", ins, names,
+                              ["Xn", "Y", "G"], case)
+
+    def _rk4_function(self, n: int) -> ca.Function:
+        """One RK4 step of ``n`` occupied slots and the girder (:meth:`_rk4`) as a function
+        (one C function per slot count, called by every step of a block): ``(x, buffers,
+        q, q', t, h, U0, Uh, U1, R0, Rm, R1, P (, w)) -> (x, buffers, q, q', Y, G)``."""
+        if n not in self._rk4_functions:
+            nu, M, R = self.nu, self.n_delay, self.vehicle_kinematics.sparsity_out(0)
+            sym = ca.MX.sym
+            ins = [sym("x", self.nx, n), sym("buf", self.n_buf, n), sym("q", self.nm), sym("qd", self.nm), sym("t"),
+                   sym("h"), *(sym(u, nu, n) for u in ("U0", "Uh", "U1")),
+                   *(sym(r, ca.repmat(R, 1, n)) for r in ("R0", "Rm", "R1")), sym("P", self.n_p)]
+            ins += [sym("w", 3 * (M + 2) + 1)] if M else []
+            names = ["x", "buf", "q", "qd", "t", "h", "U0", "Uh", "U1", "R0", "Rm", "R1", "P"] + ["w"] * bool(M)
+            ctx = self._context(ins[12], n)
+            outs = self._rk4(ctx, *ins[:12], *ins[13:])
+            self._rk4_functions[n] = ca.Function(f"coupled_rk4_{n}", ins, outs, names,
+                                                 ["x_next", "buf_next", "q_next", "qd_next", "Y", "G"])
+        return self._rk4_functions[n]
+
+    def _rk4(self, ctx: dict, xv, bv, q, qd, t, h, U0, Uh, U1, R0, Rm, R1, W=None):
+        """One RK4 step of the state parts ``(x, buffers, q, q')`` (:meth:`_stage`) of the
+        occupied slots from their rows at ``t``, ``t + h/2``, ``t + h``: ``(x, buffers, q,
+        q', Y, G)`` after the step; the empty slots take no part."""
+        M, n = self.n_delay, ctx["n"]
         ws = [W[k * (M + 2):(k + 1) * (M + 2)] for k in range(3)] if M else [None] * 3
         # every stage decides "on a span" at mid-step: with the support crossings made step
         # boundaries (simulation.timeline) the right-hand side is then smooth over each
         # step, and a crossing that falls exactly on a step start is on the right side
-        tm = t + 0.5 * h
-        Rm, R1 = self._rows_at(ctx, tm), self._rows_at(ctx, t + h)
-        D = self._span_at(ctx, tm)
-        z = ca.MX.zeros(self.model.n_loops, Nv) if M else None
-        slope1, Y0, G0, vc1 = self._stage(ctx, X, U0, R0, D, z, ws[0], record=True)
-        rhs = lambda Xs, Us, Rs, w: self._stage(ctx, Xs, Us, Rs, D, vc1, w)[0]  # noqa: E731
-        slope2 = rhs(X + 0.5 * h * slope1, Uh, Rm, ws[1])
-        slope3 = rhs(X + 0.5 * h * slope2, Uh, Rm, ws[1])
-        slope4 = rhs(X + h * slope3, U1, R1, ws[2])
-        Xn = X + h / 6.0 * (slope1 + 2 * slope2 + 2 * slope3 + slope4)
-        return (self._push(Xn, vc1, W[-1]) if M else Xn), R1, Y0, G0
+        D = self._span_at(ctx, t + 0.5 * h)
+        S = (xv, bv, q, qd)
 
-    def _push(self, Xn, vc1, push):
-        """The state after a step with each delay buffer shifted by the step-start
-        controller voltages ``vc1`` (when ``push`` is 1; unchanged when 0)."""
-        nxe, Nv, nl = self.nx_ext, self.n_vehicles, self.model.n_loops
-        Xe = ca.reshape(Xn[:nxe * Nv], nxe, Nv)
-        buf = Xe[self.nx:, :]
-        shifted = ca.vertcat(vc1, buf[:self.n_buf - nl, :])
-        new = push * shifted + (1 - push) * buf
-        return ca.vertcat(ca.vec(ca.vertcat(Xe[:self.nx, :], new)), Xn[nxe * Nv:])
+        def at(c, slope):  # the stage state S + c slope, slope = (x', q', q'')
+            return xv + c * slope[0], bv, q + c * slope[1], qd + c * slope[2]
+
+        def slopes(Sx, Us, Rs, v0, w, record=False):
+            xdot, qdd, Y, vc = self._stage(ctx, Sx, Us, Rs, D, v0, w, record)
+            return (xdot, Sx[3], qdd), Y, vc
+
+        s1, Y0, vc1 = slopes(S, U0, R0, ca.MX.zeros(self.model.n_loops, n) if M else None, ws[0], record=True)
+        s2 = slopes(at(0.5 * h, s1), Uh, Rm, vc1, ws[1])[0]
+        s3 = slopes(at(0.5 * h, s2), Uh, Rm, vc1, ws[1])[0]
+        s4 = slopes(at(h, s3), U1, R1, vc1, ws[2])[0]
+        xn, _, qn, qdn = at(h / 6.0, [s1[i] + 2 * s2[i] + 2 * s3[i] + s4[i] for i in range(3)])
+        bn = self._push(bv, vc1, W[-1]) if M and n else bv
+        return [xn, bn, qn, qdn, Y0, ca.vertcat(q, s1[2])]
+
+    def _push(self, buf, vc1, push):
+        """Each delay buffer (columns of ``buf``) shifted by the step-start controller
+        voltages ``vc1`` (when ``push`` is 1; unchanged when 0)."""
+        shifted = ca.vertcat(vc1, buf[:self.n_buf - self.model.n_loops, :])
+        return push * shifted + (1 - push) * buf
 
     def static_state(self, P: np.ndarray) -> np.ndarray:
         """The coupled state at rest for the runtime parameters ``P`` at speed 0 without
