@@ -84,6 +84,7 @@ class FixedStepLoop:
         self.q, self.qd = np.zeros(nm), np.zeros(nm)
         self.n_girder = 0  # steps of the girder time line done
         self.flag = [False]
+        self._ubuf: dict = {}  # the chunks' input arrays (_input_buffers)
 
     def start_parked(self, mode_index: int | None, mode_velocity: float) -> None:
         """A parked run (speed 0) starts from the static state of the vehicles on the
@@ -179,22 +180,35 @@ class FixedStepLoop:
         return tt, hh, t_in
 
     def _chunk_inputs(self, ts, hs, j, act, K):
-        """The next chunks from step j (up to :data:`INPUT_BLOCK`): for each ``(j, k, tt,
-        hh, U0, Uh, U1)`` with the (slot-padded) inputs at its step starts, middles and
-        ends; the inputs of all of them come from one evaluation."""
+        """The next chunks from step j (up to :data:`INPUT_BLOCK`), one after the other:
+        ``(j, k, tt, hh, U0, Uh, U1)`` with the (slot-padded) inputs at its step starts,
+        middles and ends, in arrays reused by the next chunk (use them before taking it);
+        the inputs of all of them come from one evaluation."""
         specs = []
         while j < len(ts) and len(specs) < INPUT_BLOCK:
             k = min(CHUNK, len(ts) - j)
             specs.append((j, k, *self._chunk_times(ts, hs, j, k)))
             j += k
         Ua = self.inputs(np.concatenate([sp[4] for sp in specs]), act)
-        n_in, rows = 2 * CHUNK + 1, self.plan.model.n_inputs * K
-        out = []
+        n_in, m = 2 * CHUNK + 1, Ua.shape[0]
+        Us = self._input_buffers(self.plan.model.n_inputs * K, m)
         for b, (jj, k, tt, hh, _) in enumerate(specs):
-            Uf = np.zeros((rows, n_in))
-            Uf[:Ua.shape[0]] = Ua[:, b * n_in:(b + 1) * n_in]
-            out.append((jj, k, tt, hh, Uf[:, 0:-1:2], Uf[:, 1::2], Uf[:, 2::2]))
-        return out
+            Ub = Ua[:, b * n_in:(b + 1) * n_in]
+            for Ux, cols in zip(Us, (Ub[:, 0:-1:2], Ub[:, 1::2], Ub[:, 2::2])):
+                Ux[:m] = cols
+            yield jj, k, tt, hh, *Us
+
+    def _input_buffers(self, rows: int, m: int) -> list:
+        """The three input arrays ``U0, Uh, U1`` (rows x CHUNK, column-major, as the compiled
+        chunk reads them in place) of a chunk, reused from chunk to chunk: the rows past
+        the first ``m`` (the empty slots') are zeros."""
+        if rows not in self._ubuf:
+            self._ubuf[rows] = ([np.zeros((rows, CHUNK), order="F") for _ in range(3)], 0)
+        Us, filled = self._ubuf[rows]
+        for Ux in Us:
+            Ux[m:filled] = 0.0
+        self._ubuf[rows] = (Us, m)
+        return Us
 
     def _parameters(self, cm, win, seg, speed: float) -> np.ndarray:
         """The runtime parameters of a segment: its vehicles in the first slots (the others
@@ -235,7 +249,7 @@ class FixedStepLoop:
         h, nx, nm, n_rec = plan.sc.dt_s, self.nxe, plan.n_modes, cm.n_rec
         idx, free, nw = win.index, win.free, cm.nm
         keep = np.flatnonzero(on_grid[j:j + k])
-        Y, G = Y[:, keep], G[:, keep]
+        Y, G = Y[:n_rec * len(act)][:, keep], G[:, keep]  # the occupied slots' outputs
         qf, qdf, Qf, QDDf = win.free_steps.run(self.q[free], self.qd[free], hs[j:j + k])
         if len(keep):
             n = int(round(ts[j + keep[0]] / h))
