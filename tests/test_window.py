@@ -157,10 +157,10 @@ _COUNT = textwrap.dedent("""
 @pytest.mark.slow
 def test_compiles_once_per_window_structure(tmp_path):
     """Compiled coupled-step kernels in a fresh cache over a run sequence (2D, 300 km/h,
-    short run-in/out): one span (1 slot, 1 entry), two spans (a 2-unit window: +1), ten
-    spans (+0), two spans at 150 km/h (+0), three vehicles on ten spans (3 vehicles on a
-    4-unit window at once, a kernel of 4 slots, one empty: +1) and ten spans again at
-    250 km/h with three vehicles (+0)."""
+    short run-in/out; every kernel has at least 4 vehicle slots): one span (1 entry), two
+    spans (a 2-unit window: +1), ten spans (+0), two spans at 150 km/h (+0), three
+    vehicles on ten spans (3 vehicles on a 4-unit window at once: +1, a new window
+    structure) and ten spans again at 250 km/h with three vehicles (+0)."""
     if compiler_available() is None:
         pytest.skip("no C compiler: nothing is compiled")
     base = {"scenario.model": "2d", "scenario.layout.run_in_m": 5.0, "scenario.layout.run_out_m": 5.0,
@@ -185,7 +185,6 @@ _SHARED = textwrap.dedent("""
     from maglev_ctrl.simulation import simulate
     from maglev_ctrl.simulation.codegen import cache_dir
     runs, out = json.loads(sys.argv[1]), {}
-    simulate.MIN_KERNEL_SLOTS = 4
     padded = [simulate.Simulation(load_scenario(overrides=ov), compiled=True).run() for ov in runs]
     out["count"] = sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+", p.stem)) for p in cache_dir().glob("*.so"))
     simulate.kernel_slots = lambda slots: slots  # one slot per vehicle on the window, none empty
@@ -199,9 +198,9 @@ _SHARED = textwrap.dedent("""
 
 @pytest.mark.slow
 def test_one_vehicle_and_a_train_share_a_padded_kernel(tmp_path):
-    """With at least 4 vehicle slots per kernel, the 1-vehicle base case (2D) and a
-    3-vehicle train on the same layout (3 vehicles on the span at once) compile one
-    coupled-step library between them, and each run equals the run of a kernel with
+    """With the default floor of vehicle slots per kernel (4), the 1-vehicle base case
+    (2D) and a 3-vehicle train on the same layout (3 vehicles on the span at once) compile
+    one coupled-step library between them, and each run equals the run of a kernel with
     exactly as many slots as vehicles on the window to 1e-12 of each channel's peak: an
     empty slot (``occupied`` 0) puts no load on the girder and does not touch the others."""
     if compiler_available() is None:

@@ -59,18 +59,18 @@ INTERRUPTED = ("interrupted: the result holds the finished part ('complete = Fal
                "summary 'simulated_time_s' is the time integrated)")
 
 
-MIN_KERNEL_SLOTS = 1  # the fewest vehicle slots of a compiled coupled kernel (see kernel_slots)
+MIN_KERNEL_SLOTS = 4  # the fewest vehicle slots of a compiled coupled kernel (see kernel_slots)
 
 
 def kernel_slots(slots: int) -> int:
     """The vehicle slots of the compiled coupled kernel for ``slots`` vehicles at most on
     the window at once: the smallest power of two >= ``slots``, at least
-    :data:`MIN_KERNEL_SLOTS`, so that runs of different vehicle counts on the window (3 and
-    4, 5 to 8, ...) share one compiled code.  An empty slot runs no vehicle code
-    (:meth:`~.kernel.CoupledModel.parameter_vector` ``occupied``), but it still takes part
-    in the step's state vector operations: with a minimum of 4 the 1-vehicle base case
-    would share the kernel of a 3-vehicle train at about 2.5 us per empty slot and step
-    (8 % of its whole run), hence the minimum of 1."""
+    :data:`MIN_KERNEL_SLOTS`, so that runs of different vehicle counts on the window (1 to
+    4, 5 to 8, ...) share one compiled code: a 1-vehicle run and a train with up to 4
+    vehicles on a span at once that record the same outputs run one library.  An empty
+    slot runs no vehicle code and takes no part in the step's state operations
+    (:meth:`~.kernel.CoupledModel.parameter_vector` ``occupied``): about 0.3 us per empty
+    slot and step of the base case's compiled chunk, 11.5 us with its vehicle."""
     return max(MIN_KERNEL_SLOTS, 1 << max(int(slots) - 1, 0).bit_length())
 
 
