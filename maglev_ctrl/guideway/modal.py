@@ -72,9 +72,19 @@ class Ops:
     and last interval; ``grid`` ascending); ``take(data, start, count)`` for every point p
     the ``count`` consecutive entries ``data[start_p ...]`` as one row, an (n_points x
     count) matrix.  ``start`` must hold integers (as floats) with ``0 <= start_p <=
-    len(data) - count`` (CasADi does not check it).  In CasADi both are calls of small
-    look-up functions, one per distinct point; a symbolic table (runtime data) is read in
-    place, a numeric one is compiled in as a constant array."""
+    len(data) - count`` (CasADi does not check it).  ``join(blocks)`` puts matrices of one
+    row count side by side.
+
+    ``pointwise(name, fn, x, args)``: ``fn(ops, x, *args)``, a list of (n_points x k_i)
+    matrices computed row by row from the points ``x`` (written against the ``ops`` it is
+    given), evaluated for every point.  NumPy calls ``fn`` once on the whole column.
+    CasADi builds ``fn`` once as a compiled function of ONE point (MX: a table is then read
+    in place through a pointer and the arithmetic on a row runs as loops over it, where SX
+    would copy the row into scalars) and calls it once per distinct point (points that are
+    the same expression share one call); a symbolic argument (runtime data) is an input of
+    that function, a numeric one is compiled in as a constant.  ``name`` must identify what
+    ``fn`` computes from arguments of the given shapes (the numeric arguments' values are
+    added to it).  ``interval`` and ``take`` are pointwise functions of this kind in CasADi."""
 
     name: str
     sin: Callable
@@ -91,6 +101,8 @@ class Ops:
     mtimes: Callable
     interval: Callable
     take: Callable
+    join: Callable
+    pointwise: Callable
 
 
 def _np_hstack(cols: Sequence[Any], n_rows: int) -> np.ndarray:
@@ -119,7 +131,8 @@ NUMPY = Ops("numpy", np.sin, np.cos, np.sqrt, np.exp, np.floor, np.fmin, np.fmax
             hstack=_np_hstack,
             scale_rows=lambda M, c: np.asarray(c, float).reshape(-1, 1) * M,
             scale_cols=lambda M, r: M * np.asarray(r, float).reshape(1, -1),
-            mtimes=lambda a, b: a @ b, interval=_np_interval, take=_np_take)
+            mtimes=lambda a, b: a @ b, interval=_np_interval, take=_np_take,
+            join=lambda blocks: np.hstack(blocks), pointwise=lambda name, fn, x, args: list(fn(NUMPY, x, *args)))
 
 
 def _casadi_ops() -> Ops:
@@ -147,62 +160,75 @@ def _casadi_ops() -> Ops:
         return ca.mtimes(M, ca.diag(r))
 
     def interval(grid, x):
-        fun, grid = _lookup_function("interval", grid, 1)
-        return _per_point(column(x), lambda xp: fun(xp) if grid is None else fun(grid, xp))
+        return _pointwise("interval", lambda ops, xp, g: [ops.interval(g, xp)], column(x), (grid,))[0]
 
     def take(data, start, count):
-        fun, data = _lookup_function("take", data, int(count))
-        return _per_point(column(start), lambda sp: (fun(sp) if data is None else fun(data, sp)).T)
+        return _pointwise(f"take_{int(count)}", lambda ops, sp, d: [ops.take(d, sp, count)], column(start),
+                          (data,))[0]
+
+    def pointwise(name, fn, x, args):
+        return _pointwise(name, fn, column(x), args)
 
     return Ops("casadi", ca.sin, ca.cos, ca.sqrt, ca.exp, ca.floor, ca.fmin, ca.fmax, column, hstack, scale_rows,
-               scale_cols, ca.mtimes, interval, take)
+               scale_cols, ca.mtimes, interval, take, lambda blocks: ca.horzcat(*blocks), pointwise)
 
 
-_LOOKUPS: dict = {}
-
-
-def _lookup_function(kind: str, table: Any, count: int) -> tuple[Any, Any]:
-    """The CasADi look-up function of :class:`Ops` (``interval``, ``take``) for ``table``,
-    built once, and the table argument to call it with.  They are MX functions (SX has no
-    indexing by a symbol) that SX expressions call.  A symbolic table is an input of the
-    function, so when it is an input of the caller the compiled code reads it in place
-    (``fun(table, p)``); a numeric table is compiled into the function as one constant
-    array (``fun(p)``, the returned table is None)."""
+def _point_ops() -> Ops:
+    """The operations inside a CasADi pointwise function: MX, one point (a 1 x 1 ``x``,
+    rows 1 x n); ``take`` is a pointer into the table, not a copy."""
     import casadi as ca
 
-    numeric = not isinstance(table, (ca.SX, ca.MX))
-    values = np.asarray(ca.DM(table) if isinstance(table, ca.DM) else table, dtype=float).reshape(-1) \
-        if numeric else None
-    n = int(values.size if numeric else table.numel())
-    key = (kind, n, count, hashlib.sha256(values.tobytes()).hexdigest() if numeric else None)
-    if key not in _LOOKUPS:
-        sym, p = ca.MX.sym("table", n), ca.MX.sym("p")
-        tab = ca.MX(ca.DM(values)) if numeric else sym
-        if kind == "interval":  # the grid interval holding p, clipped to the first/last one
-            out = ca.low(tab, p, {"lookup_mode": "binary"})
-        else:  # table[p], table[p + 1], ..., table[p + count - 1]: one block copy (p must be in range)
-            out = tab.get_nz(False, ca.Slice(0, count), p)
-        ins, names = ([p], ["p"]) if numeric else ([sym, p], ["table", "p"])
-        tag = f"_{key[3][:12]}" if numeric else ""
-        _LOOKUPS[key] = ca.Function(f"{kind}_{n}_{count}{tag}", ins, [out], names, ["out"], {"never_inline": True})
-    return _LOOKUPS[key], (None if numeric else ca.vec(table))
+    def take(data, start, count):
+        return ca.reshape(data.get_nz(False, ca.Slice(0, int(count)), start), 1, int(count))
+
+    def hstack(cols, n_rows):
+        return ca.horzcat(*[ca.MX(n_rows, 1) if c is None else c for c in cols]) if cols else ca.MX(n_rows, 0)
+
+    return Ops("casadi_point", ca.sin, ca.cos, ca.sqrt, ca.exp, ca.floor, ca.fmin, ca.fmax, lambda x: x, hstack,
+               lambda M, c: c * M, lambda M, r: M * r, ca.mtimes,
+               lambda grid, x: ca.low(grid, x, {"lookup_mode": "binary"}), take,
+               lambda blocks: ca.horzcat(*blocks), lambda name, fn, x, args: list(fn(_POINT_OPS[0], x, *args)))
 
 
-def _per_point(points: Any, row: Callable) -> Any:
-    """``vertcat(row(p) for p in points)``, one call per distinct point: points that are the
-    same expression (e.g. the left and right magnet at one x) share one call."""
+_POINTWISE: dict = {}
+_POINT_OPS: list = []
+
+
+def _pointwise(name: str, fn: Callable, points: Any, args: Sequence[Any]) -> list:
+    """:meth:`Ops.pointwise` in CasADi: the MX function of one point (built once per name,
+    argument shapes and numeric values), called once per distinct point of ``points``."""
     import casadi as ca
 
+    if not _POINT_OPS:
+        _POINT_OPS.append(_point_ops())
+    numeric = [not isinstance(a, (ca.SX, ca.MX)) for a in args]
+    values = [np.asarray(ca.DM(a) if isinstance(a, ca.DM) else a, dtype=float) if num else None
+              for a, num in zip(args, numeric)]
+    h = hashlib.sha256(name.encode())
+    for a, v in zip(args, values):
+        h.update(b"num" + v.tobytes() + str(v.shape).encode() if v is not None else f"sym{a.shape}".encode())
+    key = h.hexdigest()[:16]
+    if key not in _POINTWISE:
+        p = ca.MX.sym("p")
+        syms = [ca.MX.sym(f"a{i}", a.sparsity()) if v is None else None for i, (a, v) in enumerate(zip(args, values))]
+        inner = [s if v is None else ca.MX(ca.DM(v) if v.ndim else ca.DM(float(v))) for v, s in zip(values, syms)]
+        outs = fn(_POINT_OPS[0], p, *inner)
+        _POINTWISE[key] = ca.Function(f"{name.split('_')[0]}_{key}", [p] + [s for s in syms if s is not None],
+                                      list(outs), {"never_inline": True})
+    fun = _POINTWISE[key]
+    sym_args = [a for a, v in zip(args, values) if v is None]
     done: list[tuple[Any, Any]] = []
     rows = []
     for i in range(points.size1()):
-        p = points[i]
-        hit = next((r for q, r in done if ca.is_equal(p, q, 64)), None)
+        pt = points[i]
+        hit = next((r for q, r in done if ca.is_equal(pt, q, 64)), None)
         if hit is None:
-            hit = row(p)
-            done.append((p, hit))
+            hit = fun(pt, *sym_args)
+            hit = list(hit) if isinstance(hit, (list, tuple)) else [hit]
+            done.append((pt, hit))
         rows.append(hit)
-    return ca.vertcat(*rows)
+    kind = type(points) if isinstance(points, (ca.SX, ca.MX)) else ca.SX
+    return [ca.vertcat(*[r[j] for r in rows]) if rows else kind(0, fun.size2_out(j)) for j in range(fun.n_out())]
 
 
 class _LazyCasadi:
@@ -376,23 +402,29 @@ class ModalModel:
         return out
 
     # ------------------------------------------------------------ evaluation
-    def unit_shapes(self, ops: Ops, unit: int, xi: Any, orders: Sequence[int] = (0,), params: Mapping | None = None
-                    ) -> dict[int, tuple[Any, Any, Any]]:
+    def unit_shapes(self, ops: Ops, unit: int, xi: Any, orders: Sequence[int] = (0,), params: Mapping | None = None,
+                    components: Sequence[int] = (0, 1, 2)) -> dict[int, tuple[Any, Any, Any]]:
         """Section shapes of every flat mode at local positions ``xi`` of one unit, unmasked:
-        ``{order: (W, V, Theta)}``, each (n_points x n_modes); columns of other units are zero."""
+        ``{order: (W, V, Theta)}``, each (n_points x n_modes); columns of other units are zero.
+        ``components``: the section components asked (0: w, 1: v, 2: theta); the others are
+        returned as zeros and the modes that move in none of the asked ones (a family of one
+        component, :data:`SECTION_COMPONENT`) are not evaluated."""
         prm = self.runtime_parameters() if params is None else params
         xi = ops.column(xi)
         n_rows = int(xi.shape[0])
+        want = tuple(components)
+        sel = [j for j, sp in enumerate(self.specs[unit])  # coupled modes move in every component
+               if sp.family not in SECTION_COMPONENT or SECTION_COMPONENT[sp.family] in want]
         res = self.units[unit].section_shapes(ops, xi, prm["length"][unit], self.split_shape_data(
-            prm["shape_data"])[unit], self.specs[unit], tuple(orders))
+            prm["shape_data"])[unit], [self.specs[unit][j] for j in sel], tuple(orders))
         out = {}
         for o in orders:
             comps = []
-            for local in res[o]:
+            for c, local in enumerate(res[o]):
                 cols: list[Any] = [None] * self.n_modes
-                for j, c in enumerate(local):
-                    if self._kept(unit, j):
-                        cols[self._flat[unit][j]] = c
+                for j, col in zip(sel, local):
+                    if c in want and self._kept(unit, j):
+                        cols[self._flat[unit][j]] = col
                 comps.append(ops.hstack(cols, n_rows))
             out[o] = tuple(comps)
         return out

@@ -168,11 +168,42 @@ class PiecewiseCubic:
         self.block = int(blocks.shape[1])  # 1 + 4 n_cols
         self.data = np.concatenate([head, blocks.ravel()])
 
-    def evaluate(self, ops: Ops, x: Any, length: Any, data: Any, orders: Sequence[int]) -> dict[int, Any]:
-        """``{order: S}`` with ``S`` (n_points x n_cols) the splines of ``data`` (laid out as
-        :attr:`data`) or their x-derivative of that order (0 to 3) at the points ``x`` (an
-        ``ops.column``), which are first clamped to ``[0, length]``.  Each point's interval
-        is located once; the values of all orders share ``t`` and ``c3 t`` (Horner)."""
+    def evaluate(self, ops: Ops, x: Any, length: Any, data: Any, orders: Sequence[int],
+                 cols: Sequence[int] | None = None) -> dict[int, Any]:
+        """``{order: S}`` with ``S`` (n_points x len(cols)) the splines of the columns ``cols``
+        (default all, in that order) of ``data`` (laid out as :attr:`data`) or their
+        x-derivative of that order (0 to 3) at the points ``x`` (an ``ops.column``), which
+        are first clamped to ``[0, length]``.  Each point's interval is located once; the
+        values of all orders share ``t`` and ``c3 t`` (Horner).  NumPy evaluates a subset of
+        the columns from their own coefficients (:meth:`columns`), CasADi by one pointwise
+        function of the point (:attr:`Ops.pointwise`) that reads the interval's coefficients
+        in place, a contiguous run of ``cols`` at a time: the same operations on the same
+        numbers in both."""
+        orders = tuple(orders)
+        bad = [o for o in orders if o not in (0, 1, 2, 3)]
+        if bad:
+            raise ParameterError(f"spline derivative order {bad[0]!r}; expected 0, 1, 2 or 3")
+        every = list(range(self.n_cols))
+        cols = every if cols is None else [int(j) for j in cols]
+        if ops.name == "numpy" and cols != every:
+            sub, sub_data = self.columns(data, cols)
+            return sub.evaluate(ops, x, length, sub_data, orders)
+        runs: list[tuple[int, int]] = []  # cols as runs of consecutive columns [j0, j1)
+        for j in cols:
+            if runs and runs[-1][1] == j:
+                runs[-1] = (runs[-1][0], j + 1)
+            else:
+                runs.append((j, j + 1))
+        if not runs:
+            return {o: ops.hstack([], int(x.shape[0])) for o in orders}
+        name = f"spline_{self.n_int}_{self.n_cols}_{int(self.uniform)}_{runs}_{orders}"
+        outs = ops.pointwise(name, lambda o, xp, L, d: self._runs(o, xp, L, d, orders, runs), x, (length, data))
+        m = len(runs)
+        return {o: outs[i * m] if m == 1 else ops.join(outs[i * m:(i + 1) * m]) for i, o in enumerate(orders)}
+
+    def _runs(self, ops: Ops, x: Any, length: Any, data: Any, orders: tuple[int, ...],
+              runs: Sequence[tuple[int, int]]) -> list[Any]:
+        """The values of :meth:`evaluate` for every order (outer) and run of columns (inner)."""
         x = ops.fmin(ops.fmax(x, 0.0), length)
         if self.uniform:
             k = ops.fmin(ops.fmax(ops.floor(x * data[0]), 0.0), self.n_int - 1.0)
@@ -180,17 +211,17 @@ class PiecewiseCubic:
             k = ops.interval(data[:self.head], x)
         rows = ops.take(data, self.head + self.block * k, self.block)
         n = self.n_cols
-        c0, c1, c2, c3 = (rows[:, 1 + j * n:1 + (j + 1) * n] for j in range(4))
         t = x - rows[:, 0]
-        a = ops.scale_rows(c3, t)
-        terms = {0: lambda: c0 + ops.scale_rows(c1 + ops.scale_rows(c2 + a, t), t),
-                 1: lambda: c1 + ops.scale_rows(2.0 * c2 + 3.0 * a, t),
-                 2: lambda: 2.0 * c2 + 6.0 * a,
-                 3: lambda: 6.0 * c3}
-        bad = [o for o in orders if o not in terms]
-        if bad:
-            raise ParameterError(f"spline derivative order {bad[0]!r}; expected 0, 1, 2 or 3")
-        return {o: terms[o]() for o in orders}
+        vals = []
+        for j0, j1 in runs:
+            c0, c1, c2, c3 = (rows[:, 1 + p * n + j0:1 + p * n + j1] for p in range(4))
+            a = ops.scale_rows(c3, t)
+            terms = {0: lambda: c0 + ops.scale_rows(c1 + ops.scale_rows(c2 + a, t), t),
+                     1: lambda: c1 + ops.scale_rows(2.0 * c2 + 3.0 * a, t),
+                     2: lambda: 2.0 * c2 + 6.0 * a,
+                     3: lambda: 6.0 * c3}
+            vals.append({o: terms[o]() for o in orders})
+        return [v[o] for o in orders for v in vals]
 
     def columns(self, data: np.ndarray, cols: Sequence[int]) -> tuple["PiecewiseCubic", np.ndarray]:
         """The splines of the columns ``cols`` alone (NumPy ``data`` laid out as :attr:`data`):
@@ -362,18 +393,14 @@ class TabulatedModes:
         if not self.runtime_shapes and (data.numel() if hasattr(data, "numel") else np.size(data)) == 0:
             data = self._shapes.data  # numeric: compiled in as constants
         col = {ci: j for j, ci in enumerate(self._shape_cols)}
-        spline = self._shapes
-        if ops.name == "numpy":  # only the columns asked for (a family's modes: a third of the table)
-            need = [col[(c, i)] for c in range(3) for i in idx if (c, i) in col]
-            if len(need) < spline.n_cols:
-                spline, data = spline.columns(data, need)
-                pos = {j: k for k, j in enumerate(need)}
-                col = {ci: pos[j] for ci, j in col.items() if j in pos}
-        vals = spline.evaluate(ops, ops.column(xi), length, data, tuple(orders))
+        # only the columns of the asked modes (a family's modes: a third of the table)
+        need = [col[(c, i)] for c in range(3) for i in idx if (c, i) in col]
+        vals = self._shapes.evaluate(ops, ops.column(xi), length, data, tuple(orders), need)
+        pos = {ci: k for k, ci in enumerate((c, i) for c in range(3) for i in idx if (c, i) in col)}
 
         def column(o: int, c: int, i: int) -> Any:
-            j = col.get((c, i))
-            return None if j is None else vals[o][:, j]
+            k = pos.get((c, i))
+            return None if k is None else vals[o][:, k]
 
         return {o: tuple([column(o, c, i) for i in idx] for c in range(3)) for o in orders}
 

@@ -818,11 +818,14 @@ class RailRows:
     def evaluate(self, Xc, prm):
         """The packed rows ``R`` (n_rows x n_modes, SX, structurally sparse) of a vehicle
         whose centre is at ``Xc``, for the modes' runtime parameters ``prm`` (``start``,
-        ``length``, ``H_g``, ``shape_data``): each unit's shapes, unmasked."""
+        ``length``, ``H_g``, ``shape_data``): each unit's shapes, unmasked, of the section
+        components the blocks hold (the sensors need no lateral shapes)."""
         out: dict = {}
         for pts, orders in self.orders.items():
+            comps = [c for c, name in enumerate("WVT") if any(f"{pts}{name}{o}" in self._at for o in orders)]
             for u in range(self.modes.n_units):
-                S = self.modes.unit_shapes(CASADI, u, Xc + ca.DM(self.x[pts]) - prm["start"][u], orders, prm)
+                S = self.modes.unit_shapes(CASADI, u, Xc + ca.DM(self.x[pts]) - prm["start"][u], orders, prm,
+                                           comps)
                 for o in orders:
                     for c, M in zip("WVT", S[o]):
                         key = f"{pts}{c}{o}"
