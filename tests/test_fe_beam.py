@@ -132,6 +132,37 @@ def test_bad_units_are_rejected(g):
         fe_modes(FEUnit(g, (25.0,), elements_per_span=3, torsion_refinement=1))
 
 
+def test_equal_units_are_solved_once_and_give_the_same_bits(g, monkeypatch):
+    """A unit equal to one solved before (built anew, field by field) is not solved again:
+    it gets a new TabulatedModes with the bits of a fresh solve and the same content key;
+    another bearing stiffness is solved; the process keeps at most FE_CACHE_SIZE units."""
+    from maglev_ctrl.guideway import fe_beam
+
+    monkeypatch.setattr(fe_beam, "_SOLVED", fe_beam.OrderedDict())
+    solves = []
+    real = fe_beam._solve_unit
+    monkeypatch.setattr(fe_beam, "_solve_unit", lambda unit: solves.append(unit) or real(unit))
+
+    def unit(k):
+        return FEUnit(g, (20.0, 25.0), supports=(Support(), Support(k_vertical=k), Support()), elements_per_span=8,
+                      torsion_refinement=1, n_modes={"vertical": 3, "lateral": 2, "torsion": 2})
+
+    a, b = fe_modes(unit(1e9)), fe_modes(unit(1e9))
+    assert len(solves) == 1 and a is not b and a.content_key() == b.content_key()
+    fresh = real(unit(1e9))
+    for name in ("x", "omega", "zeta", "lumped_fraction", "w", "v", "theta", "My", "Mz"):
+        np.testing.assert_array_equal(getattr(b, name), getattr(fresh, name), err_msg=name)
+    xs = np.linspace(0.0, 45.0, 31)
+    np.testing.assert_array_equal(b.shapes(xs, 2)[0], fresh.shapes(xs, 2)[0])
+    c = fe_modes(unit(2e9))
+    assert len(solves) == 2 and not np.array_equal(c.w, a.w)
+    for j in range(fe_beam.FE_CACHE_SIZE + 2):
+        fe_modes(unit(3e9 + j))
+    assert len(fe_beam._SOLVED) == fe_beam.FE_CACHE_SIZE
+    fe_modes(unit(1e9))  # pushed out by the newer ones: solved again
+    assert len(solves) == 2 + fe_beam.FE_CACHE_SIZE + 2 + 1
+
+
 # ----------------------------------------------------------------------------- openseespy
 def _openseespy():
     """openseespy, skipped when not installed; an installed one that cannot load its binary

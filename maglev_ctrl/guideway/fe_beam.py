@@ -40,7 +40,10 @@ positive (the convention of the analytic sines).
 
 from __future__ import annotations
 
+import copy
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -51,7 +54,8 @@ from ..config.params import ParameterError
 from .girder import GirderProperties
 from .mode_file import TabulatedModes
 
-__all__ = ["Support", "FEUnit", "fe_modes", "fe_modal_mass", "bending_matrices", "torsion_matrices"]
+__all__ = ["Support", "FEUnit", "fe_modes", "fe_modal_mass", "bending_matrices", "torsion_matrices",
+           "FE_CACHE_SIZE"]
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,11 @@ class FEUnit:
     def grid(self) -> np.ndarray:
         """The output grid: the nodes of the torsion mesh."""
         return self.nodes(self.torsion_refinement)[0]
+
+    def value_key(self) -> tuple:
+        """A hashable value identity of the unit (equal for units of equal fields)."""
+        return (self.props, self.span_lengths, self.supports, self.elements_per_span, self.torsion_refinement,
+                tuple(sorted(self.n_modes.items())), self.name)
 
 
 def bending_matrices(EI: float, mu: float, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -324,11 +333,38 @@ def _torsion_modes(unit: FEUnit) -> dict[str, np.ndarray] | None:
             "lumped": np.zeros(n_modes), "mass": np.concatenate(masses)[order]}
 
 
+FE_CACHE_SIZE = 8  # units whose solved modes a process keeps (a 3-span unit of 60 modes: about 2 MB)
+_SOLVED: OrderedDict = OrderedDict()  # FEUnit.value_key() -> its TabulatedModes, the most recent last
+_SOLVED_LOCK = threading.Lock()
+
+
 def fe_modes(unit: FEUnit) -> TabulatedModes:
     """Solve the unit's FE model; vertical, lateral and torsion modes (in that order, each by
     increasing frequency) tabulated on the FE nodes.  The eigenproblems are solved on one
     BLAS thread wherever this is called from, so that the modes are the same bits in a run
-    (which builds its layout on one thread) and in a mode file written from them."""
+    (which builds its layout on one thread) and in a mode file written from them.
+
+    A process solves each unit once (the last :data:`FE_CACHE_SIZE` distinct ones, by
+    :meth:`FEUnit.value_key`): a unit equal to one solved before gets a new
+    :class:`~maglev_ctrl.guideway.mode_file.TabulatedModes` holding the same arrays and
+    splines (the same bits; treat them as read-only), without the assembly, ``eigh`` and
+    spline fitting a scenario's unit would otherwise repeat in every simulation."""
+    key = unit.value_key()
+    with _SOLVED_LOCK:
+        hit = _SOLVED.get(key)
+        if hit is not None:
+            _SOLVED.move_to_end(key)
+    if hit is None:
+        hit = _solve_unit(unit)
+        with _SOLVED_LOCK:
+            _SOLVED[key] = hit
+            while len(_SOLVED) > FE_CACHE_SIZE:
+                _SOLVED.popitem(last=False)
+    return copy.copy(hit)
+
+
+def _solve_unit(unit: FEUnit) -> TabulatedModes:
+    """:func:`fe_modes` computed."""
     from ..simulation.blas import single_blas_thread
 
     x = unit.grid()
