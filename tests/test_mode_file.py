@@ -110,6 +110,38 @@ def test_spline_evaluator_is_scipys_cubic_spline(g, spans):
         assert np.max(np.abs(ours - ref) / scale) < 1e-14, nu
 
 
+def test_spline_round_off_below_double_precision_is_zero(g, monkeypatch):
+    """A torsion mode of a three-span girder is exactly zero outside its span, where scipy's
+    spline of it rings down to below 1e-100 of its peak (products of two such numbers
+    underflow).  In ours every coefficient term |c_p| h^p is zero or at least TINY (2^-104)
+    of its column's peak, the ringing far from the span is exactly zero, and the values and
+    derivatives of order o differ from those of the spline kept whole by at most
+    8 TINY peak / h^o (the flushed terms' bound)."""
+    from maglev_ctrl.guideway import mode_file
+    from maglev_ctrl.guideway.fe_beam import FEUnit, fe_modes
+
+    m = fe_modes(FEUnit(g, (25.0, 25.0, 25.0), elements_per_span=40,
+                        n_modes={"vertical": 2, "lateral": 0, "torsion": 3}))
+    j = int(np.argmax(np.abs(m.theta[m.x < 25.0]).max(axis=0)))  # the torsion mode of span 1
+    peak = np.max(np.abs(m.theta[:, j]))
+    far = np.array([62.55, 70.03])  # between grid points (the values at them are exactly 0)
+    ref = CubicSpline(m.x, m.theta[:, j], bc_type="not-a-knot")
+    assert np.all((np.abs(ref(far)) > 0) & (np.abs(ref(far)) < 1e-100 * peak))
+    np.testing.assert_array_equal(m.shapes(far)[2][:, j], 0.0)
+    ours, tiny = mode_file.PiecewiseCubic(m.x, m.theta[:, j:j + 1]), mode_file.TINY
+    monkeypatch.setattr(mode_file, "TINY", 0.0)
+    whole = mode_file.PiecewiseCubic(m.x, m.theta[:, j:j + 1])
+    assert np.count_nonzero(whole.data) > np.count_nonzero(ours.data)
+    x = np.concatenate([np.linspace(0.0, 75.0, 3001), m.x])
+    h = float(m.x[1])
+    for o in range(4):
+        a, b = (s.evaluate(NUMPY, x, m.length, s.data, (o,))[o] for s in (ours, whole))
+        assert np.max(np.abs(a - b)) <= 8 * tiny * peak / h ** o, o
+    blocks = ours.data[ours.head:].reshape(ours.n_int, ours.block)[:, 1:]
+    term = np.abs(blocks) * h ** np.arange(4)[None, :]
+    assert np.all((term == 0) | (term >= tiny * peak))
+
+
 @pytest.mark.parametrize("runtime", [False, True])
 @pytest.mark.parametrize("spans", [(20.0, 25.0), (22.5, 22.5)])
 def test_casadi_back_end_is_the_numpy_spline(g, runtime, spans):

@@ -122,6 +122,7 @@ UNITS = {
 SHAPES = ("w", "v", "theta")
 MOMENTS = ("My", "Mz")
 _GAUSS_T, _GAUSS_W = np.polynomial.legendre.leggauss(4)
+TINY = 2.0 ** -104  # spline terms below TINY x their column's peak are zero (PiecewiseCubic)
 
 
 class _Where:
@@ -154,11 +155,24 @@ class PiecewiseCubic:
     ``s(x) = c0 + c1 t + c2 t^2 + c3 t^3``, ``t = x - x_k`` (scipy's own piecewise form,
     ``CubicSpline.c``).  On a uniform grid (``x_k = k L / n``, to 4 ulp) the head is
     ``[n / L]`` and the interval of a point is ``floor(x n / L)``; otherwise the head is the
-    grid and the interval is searched (:meth:`Ops.interval`)."""
+    grid and the interval is searched (:meth:`Ops.interval`).
+
+    Round-off below the double precision of the column is zero: the spline of a column that
+    is exactly zero over part of the grid (a torsion mode outside its span) rings there,
+    decaying by 2 - sqrt(3) per interval, to 1e-200 of its peak after 350 intervals and
+    on into subnormal numbers; the kernel multiplies such values with each other (the
+    loads of a mode, then its state, times its shapes again), and an underflowing product
+    takes the processor a hundred times longer than a normal one (3-span girder of 60
+    modes: 2.3 us of a 30 us coupled step).  Every coefficient whose term on its interval,
+    ``|c_p| h^p``, is below :data:`TINY` (2^-104, the square of the double precision) times
+    the column's peak is set to zero: the interpolant moves by less than 4 TINY of the peak,
+    fifteen orders of magnitude below the round-off of the peak."""
 
     def __init__(self, x: np.ndarray, values: np.ndarray):
         x = np.asarray(x, dtype=float)
         c = CubicSpline(x, values, axis=0, bc_type="not-a-knot").c  # (4, n_int, n_cols), highest power first
+        term = np.abs(c) * np.diff(x)[None, :, None] ** np.arange(3, -1, -1)[:, None, None]
+        c = np.where(term < TINY * np.max(np.abs(values), axis=0)[None, None, :], 0.0, c)
         self.n_int, self.n_cols = int(x.size - 1), int(c.shape[2])
         k = np.arange(x.size)
         self.uniform = bool(np.all(np.abs(x - k * (x[-1] / self.n_int)) <= 4 * np.finfo(float).eps * x[-1]))
