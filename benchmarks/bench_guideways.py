@@ -14,8 +14,10 @@ replaced:
 The figure is the median wall time of ``Simulation.run()`` after the compiled code is built
 (``timing['run_s']``: the integration, without building/compiling), and beside it the
 median process CPU time of the whole ``run()`` (result assembly included), which a loaded
-machine distorts less.  The timed runs of the two cases alternate, so a change of the
-machine's load hits both alike.  The continuous unit's layout is 50 m longer, so its
+machine distorts less.  The CPU time of ``Simulation(...)`` itself (the run plan and the
+layout: the FE unit is solved by the first and reused by the others) is printed apart.
+The timed runs of the two cases alternate, so a change of the machine's load hits both
+alike.  The continuous unit's layout is 50 m longer, so its
 coupled phase lasts 50 m / V longer: the per-step cost of the coupled phase is printed
 too, and the split of each run's CPU time into its compiled coupled steps (the compiled
 chunk timed alone in CPU time, called as the run loop calls it (through its buffer), per step, times the steps
@@ -51,6 +53,7 @@ class Case:
         self.build_s = res.timing["build_s"]
         self.runs: list[float] = []
         self.cpu: list[float] = []
+        self.setup: list[float] = []  # CPU of Simulation(...) (the layout built: an FE unit solved or reused)
         self.steps = sum(seg.n1 - seg.n0 for seg in self.sim.plan.timeline.segments)
         self.calls = sum(-(-len(self.sim.plan.timeline.substeps(s.n0, s.n1, s.active)[0]) // CHUNK)
                          for s in self.sim.plan.timeline.segments)
@@ -60,7 +63,9 @@ class Case:
         return self.sim
 
     def run(self) -> None:
+        c0 = time.process_time()
         sim = self._sim()
+        self.setup.append(time.process_time() - c0)
         c0 = time.process_time()
         self.runs.append(sim.run().timing["run_s"])
         self.cpu.append(time.process_time() - c0)
@@ -111,7 +116,8 @@ def main() -> None:
         print(f"{c.name:<24} {c.sim.modes.n_modes:3d} modes  run {c.run_s:7.3f} s wall, {c.cpu_s:.3f} s CPU "
               f"(median of {args.repeat})  first build {c.build_s:6.1f} s  coupled steps {c.steps} ({c.calls} "
               f"chunks of {CHUNK})  compiled step {1e3 * step[c.name]:.4f} ms CPU: coupled {coupled:.3f} s + "
-              f"rest {c.cpu_s - coupled:.3f} s of CPU")
+              f"rest {c.cpu_s - coupled:.3f} s of CPU; set-up before run() {1e3 * statistics.median(c.setup):.1f} ms "
+              f"CPU")
     print(f"run ratio continuous(60 modes) / simple(30 modes) = {cont.run_s / simple.run_s:.2f} (target < 2)")
     print(f"  in process CPU time of the whole run() (assembling the result included; less sensitive to a "
           f"loaded machine): {cont.cpu_s / simple.cpu_s:.2f} ({cont.cpu_s:.3f} s against {simple.cpu_s:.3f} s)")

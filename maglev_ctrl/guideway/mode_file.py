@@ -42,9 +42,11 @@ tested (tests/test_mode_file.py).  Outside [0, L) every shape is zero (as for th
 spans of :mod:`.girder`).  One evaluator (:class:`PiecewiseCubic`) serves everything: the
 NumPy methods here and the mode-provider protocol of the layout's modal model
 (:meth:`TabulatedModes.section_shapes`) in NumPy and in the compiled kernel (CasADi).  It
-keeps scipy's piecewise coefficients, locates a point's grid interval once for all modes
+keeps scipy's piecewise coefficients (the terms below the square of the double precision
+of their column set to zero), locates a point's grid interval once for all modes
 (``floor(x n / L)`` on a uniform grid, a search otherwise) and evaluates each mode's cubic
-and its derivatives by Horner's rule from the interval's coefficients.
+and its derivatives by Horner's rule from the interval's coefficients (in the compiled
+kernel one function per distinct point that reads them in place).
 
 CSV layout (one file per unit, UTF-8, comma separated; ``pandas.read_csv(f, comment='#')``
 reads the shape table directly)::
