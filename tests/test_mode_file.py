@@ -197,6 +197,34 @@ def test_numpy_shapes_of_some_modes_are_the_bits_of_the_whole_table(g, runtime, 
                         np.testing.assert_array_equal(part[o][c][j], ref)
 
 
+@pytest.mark.parametrize("back_end", ["numpy", "casadi"])
+def test_unit_shapes_of_some_components_evaluate_only_their_modes(g, back_end):
+    """ModalModel.unit_shapes asked for w and theta (the sensors' components) hands the
+    provider the vertical and torsion modes only, returns their shapes bit for bit as the
+    evaluation of every component does (NumPy and CasADi), and v as zeros."""
+    from maglev_ctrl.guideway import modal
+
+    m = _fe_modes(g)
+    model = modal.ModalModel([m], [0.0])
+    seen = []
+    real = m.section_shapes
+    object.__setattr__(m, "section_shapes", lambda *a: seen.append(a[4]) or real(*a))
+    xi = np.array([0.3, 7.77, 20.0, 33.1])
+    if back_end == "numpy":
+        ops, run = modal.NUMPY, (lambda M: M)
+    else:
+        ca = pytest.importorskip("casadi")
+        ops, run = modal.CASADI, (lambda M: np.array(ca.Function("f", [], [M])()["o0"]))
+    every = model.unit_shapes(ops, 0, xi, (0, 1, 2))
+    some = model.unit_shapes(ops, 0, xi, (0, 1, 2), components=(0, 2))
+    assert {sp.family for sp in seen[1]} == {"vertical", "torsion"} and len(seen[0]) == m.n_modes
+    for o in (0, 1, 2):
+        np.testing.assert_array_equal(run(some[o][0]), run(every[o][0]))
+        np.testing.assert_array_equal(run(some[o][2]), run(every[o][2]))
+        np.testing.assert_array_equal(run(some[o][1]), 0.0)
+        assert np.any(run(every[o][1]) != 0.0)
+
+
 def test_content_key_is_the_tables_value(g):
     """Tables built twice from the same girder have one content key (another source label
     too); another frequency or another shape value gives another key."""
