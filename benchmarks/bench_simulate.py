@@ -14,9 +14,11 @@ Cases (3D vehicle, the parameter files' values):
   vibration, recording, result assembly) from a profile of the normal case;
 * ten vehicles (d_v = 12.1 m, 230 km/h, one 25 m span, ``train_sec53.toml``) against real
   time (target >= 3x);
-* the first run in a fresh process with an empty code cache (target <= 10 s) and the
-  build of the coupled model in a fresh process with the code in the cache (target
-  <= 1 s);
+* the first run in a fresh process with an empty code cache (target <= 10 s for any
+  layout: the base case, the Sec. 5.3 train, 10 spans, a 3-span continuous FE girder), the
+  number of coupled-step libraries one cache holds after the base case, a k4 sweep, the
+  train and the 10-span layout, and the build of the coupled model in a fresh process with
+  the code in the cache (target <= 1 s);
 * one vehicle over 10 spans at 40 km/h: wall time against simulated time (target
   <= 0.25), cached code;
 * peak RSS of a fresh process running 10 vehicles over 10 spans (target <= 1 GB);
@@ -198,15 +200,8 @@ def main() -> int:
         row("base case through CasADi's virtual machine (no compiled code) / compiled", t_vm, "s", "", t_vm / t_norm,
             None, c_vm, c_vm / c_norm)
     if not a.quick:
-        with tempfile.TemporaryDirectory() as empty:
-            first = child("import time, resource; t0 = time.perf_counter()\n"
-                          "from maglev_ctrl.simulation.simulate import Simulation\n"
-                          "Simulation().run(); OUT = {'wall_s': time.perf_counter() - t0, 'cpu_s': sum("
-                          "getattr(resource.getrusage(w), f) for w in (resource.RUSAGE_SELF, "
-                          "resource.RUSAGE_CHILDREN) for f in ('ru_utime', 'ru_stime'))}",
-                          {"MAGLEV_CTRL_CACHE": empty})
-        row("base case, first run, fresh process, empty code cache (CPU: with the C compiler)", first["wall_s"],
-            "s", "<= 10 s", None, first["wall_s"] <= 10.0, first["cpu_s"], None, first["cpu_s"] <= 10.0)
+        first_runs()
+        shared_kernels()
         long_run(rep)
     magnet_and_delay(rep)
     if a.cvodes:
@@ -282,6 +277,59 @@ def magnet_and_delay(rep: int) -> None:
     row("base case, linear, 0.2 ms delay line on all loops / undelayed", wd, "s", "", wd / wl, None, cd, cd / cl)
     row("  nonlinear + delay line / nonlinear (the delay line's own cost)", wnd, "s", "", wnd / wn, None, cnd,
         cnd / cn)
+
+
+FIRST_RUNS = {  # layout -> the scenario's lines in a fresh process (sc: the scenario)
+    "base case": "sc = load_scenario()",
+    "Sec. 5.3 train, 10 vehicles": "sc = load_scenario(models_dir() / 'train_sec53.toml', "
+                                   "overrides={'scenario.speed_kmh': 230.0})",
+    "1 vehicle, 10 spans, 40 km/h": "sc = load_scenario(overrides={'scenario.layout.n_spans': 10, "
+                                    "'scenario.speed_kmh': 40.0, 'scenario.layout.run_in_m': 10.0, "
+                                    "'scenario.layout.run_out_m': 10.0})",
+    "3-span continuous girder, FE, 60 modes": "sc = load_scenario(overrides={'scenario.layout.units': [{'type': "
+                                              "'continuous', 'spans': [25.0, 25.0, 25.0], 'elements_per_span': 40, "
+                                              "'n_modes': {'vertical': 20, 'lateral': 20, 'torsion': 20}}]})",
+}
+_PRELUDE = ("import time, resource; t0 = time.perf_counter()\n"
+            "from maglev_ctrl.config.params import models_dir\n"
+            "from maglev_ctrl.config.scenario import load_scenario\n"
+            "from maglev_ctrl.simulation.simulate import Simulation\n")
+_CPU = ("sum(getattr(resource.getrusage(w), f) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN) "
+        "for f in ('ru_utime', 'ru_stime'))")
+
+
+def first_runs() -> None:
+    """The first run of each layout of :data:`FIRST_RUNS` in a fresh process with an empty
+    code cache (its imports, set-up, compiles and the run; CPU with the C compiler's)."""
+    for label, line in FIRST_RUNS.items():
+        with tempfile.TemporaryDirectory() as empty:
+            first = child(_PRELUDE + line + "\nSimulation(sc).run(); OUT = {'wall_s': time.perf_counter() - t0, "
+                          f"'cpu_s': {_CPU}}}", {"MAGLEV_CTRL_CACHE": empty})
+        row(f"{label}, first run, fresh process, empty code cache (CPU: with the C compiler)", first["wall_s"],
+            "s", "<= 10 s", None, first["wall_s"] <= 10.0, first["cpu_s"], None, first["cpu_s"] <= 10.0)
+
+
+def shared_kernels() -> None:
+    """How many coupled-step libraries one code cache holds after the 1-vehicle base case,
+    a k4 sweep of it (2 gains), the Sec. 5.3 train and the 10-span layout, run one after
+    another in one process from an empty cache (the speed issue's aim: one per vehicle
+    model)."""
+    code = (_PRELUDE + "import re\nfrom pathlib import Path\nfrom maglev_ctrl.config.load import load_config\n"
+            "from maglev_ctrl.simulation.codegen import cache_dir\n"
+            "count = lambda: len([p for p in Path(cache_dir()).glob('maglev_*.so') "
+            "if re.fullmatch(r'maglev_[0-9a-f]{20}_[0-9]+\\.so', p.name)])\nOUT = {}\n")
+    steps = [("base case", FIRST_RUNS["base case"]),
+             ("k4 sweep (22000, 30000 N/m)", "for k4 in (22000.0, 30000.0):\n"
+              "    cfg = load_config(None, overrides={'controller.k4': k4}); Simulation(cfg.scenario, cfg.params).run()"),
+             *[(k, FIRST_RUNS[k]) for k in ("Sec. 5.3 train, 10 vehicles", "1 vehicle, 10 spans, 40 km/h")]]
+    for label, line in steps:
+        run = "" if label.startswith("k4") else "\nSimulation(sc).run()"
+        code += f"{line}{run}\nOUT[{label!r}] = count()\n"
+    with tempfile.TemporaryDirectory() as empty:
+        counts = child(code, {"MAGLEV_CTRL_CACHE": empty})
+    counts.pop("rss_mb", None)
+    for label, n in counts.items():
+        row(f"  coupled-step libraries in one code cache, cumulative, after the {label}", n, "")
 
 
 def long_run(rep: int) -> None:
