@@ -14,6 +14,7 @@ import shutil
 import subprocess
 import sys
 import textwrap
+import time
 import warnings
 from pathlib import Path
 
@@ -221,3 +222,105 @@ def test_unusable_cache_folder_falls_back_with_one_warning(tmp_path, monkeypatch
     fun = make_fun()
     f, warns = _compile_recording(fun)
     assert f is fun and len(warns) == 1 and "virtual machine" in str(warns[0].message)
+
+
+# ------------------------------------------------------------------ libraries built side by side
+def _second_fun(name: str):
+    import casadi as ca
+
+    y = ca.MX.sym("y", 50)
+    M = np.random.default_rng(1).normal(size=(80, 50))
+    return ca.Function(name, [y], [ca.mtimes(ca.DM(M), ca.cos(y))])
+
+
+def _wrapper(tmp_path: Path, log: Path, refuse: str = "", delay_s: float = 1.0) -> Path:
+    """A compiler that logs the start and end time of every shared-library build, takes
+    ``delay_s`` more than gcc (so that builds one after another cannot overlap) and fails
+    on a source whose name contains ``refuse``."""
+    w = tmp_path / "cc-timing"
+    fail = f'case "$*" in *"{refuse}"*) echo "error: refused by the test compiler" >&2; exit 1;; esac\n' if refuse else ""
+    w.write_text("#!/bin/sh\n" + fail +
+                 f'case " $* " in *" -shared "*) echo "start $(date +%s.%N)" >> "{log}"; sleep {delay_s};; esac\n'
+                 f'"{shutil.which("gcc")}" "$@"; rc=$?\n'
+                 f'case " $* " in *" -shared "*) echo "end $(date +%s.%N)" >> "{log}";; esac\n'
+                 'exit $rc\n')
+    w.chmod(0o755)
+    return w
+
+
+@needs_cc
+def test_two_requests_compile_side_by_side_and_both_load(cache, tmp_path, monkeypatch):
+    """Two libraries requested one after the other: both compilers run at once (each
+    build starts before the other ends), both entries are verified and loaded, and their
+    values are the virtual machine's."""
+    log = tmp_path / "builds.log"
+    monkeypatch.setenv("CC", str(_wrapper(tmp_path, log)))
+    fun, fun2 = make_fun(), _second_fun("cache_test_fun2")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        b1 = codegen.request(fun, NAME, "first")
+        b2 = codegen.request(fun2, "cache_test_fun2", "second")
+        assert codegen.request(fun, NAME) is b1  # a request of the same entry joins the build
+        f2, f1 = b2.result(), b1.result()
+    assert not [w for w in caught if issubclass(w.category, codegen.CompileWarning)]
+    assert f1.is_a("External") and f2.is_a("External")
+    events = [ln.split() for ln in log.read_text().splitlines()]
+    starts = sorted(float(t) for k, t in events if k == "start")
+    ends = sorted(float(t) for k, t in events if k == "end")
+    assert len(starts) == len(ends) == 2
+    assert starts[1] < ends[0]  # the second build started before the first one ended
+    for name in (NAME, "cache_test_fun2"):
+        assert codegen.verify_entry(name) is None
+        assert json.loads((cache / f"{name}.json").read_text())["builds"] == 1
+    np.testing.assert_allclose(_values(f1), _values(fun), rtol=1e-13, atol=1e-13)
+    y = np.linspace(0.0, 1.0, 50)
+    np.testing.assert_allclose(np.asarray(f2(y)).ravel(), np.asarray(fun2(y)).ravel(), rtol=1e-13, atol=1e-13)
+    assert codegen.compiled(fun, NAME).is_a("External") and log.read_text().count("start") == 2
+
+
+@needs_cc
+def test_one_failing_compile_falls_back_while_the_other_loads(cache, tmp_path, monkeypatch):
+    """Of two libraries requested together, the one the compiler refuses falls back to the
+    virtual machine with one warning naming it; the other is built and loaded."""
+    log = tmp_path / "builds.log"
+    monkeypatch.setenv("CC", str(_wrapper(tmp_path, log, refuse="cache_test_fail")))
+    fun, bad = make_fun(), _second_fun("cache_test_fail")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        b_bad, b_good = codegen.request(bad, "cache_test_fail"), codegen.request(fun, NAME)
+        f_bad, f_good = b_bad.result(), b_good.result()
+    warns = [str(w.message) for w in caught if issubclass(w.category, codegen.CompileWarning)]
+    assert len(warns) == 1 and "cache_test_fail" in warns[0] and "virtual machine" in warns[0]
+    assert "refused by the test compiler" in warns[0]
+    assert f_bad is bad and f_good.is_a("External") and codegen.verify_entry(NAME) is None
+    assert not (cache / "cache_test_fail.so").exists() and not (cache / "cache_test_fail.json").exists()
+    np.testing.assert_allclose(_values(f_good), _values(fun), rtol=1e-13, atol=1e-13)
+    assert b_bad.result() is bad  # the outcome is kept; its warning was given once
+
+
+@needs_cc
+def test_a_process_waiting_on_the_lock_gets_the_entry_built_in_the_background(cache, tmp_path, monkeypatch):
+    """This process builds the entry in a background thread (a compiler 4 s slower than
+    gcc, holding the entry's lock); a second process asking for it meanwhile (before the
+    compiler ends) waits on the lock, finds the verified entry and loads it without
+    compiling."""
+    log = tmp_path / "builds.log"
+    wrapper = _wrapper(tmp_path, log, delay_s=4.0)
+    monkeypatch.setenv("CC", str(wrapper))
+    cache.mkdir(parents=True)
+    fun = make_fun()
+    build = codegen.request(fun, NAME)
+    deadline = time.monotonic() + 60
+    while not log.exists() and time.monotonic() < deadline:  # the compiler runs: the lock is held
+        time.sleep(0.01)
+    asked = tmp_path / "child-asks"
+    p = _child(cache, str(wrapper), asked)  # touches `asked` just before its request
+    out, err = p.communicate(timeout=120)
+    f = build.result()
+    end = next(float(t) for k, t in (ln.split() for ln in log.read_text().splitlines()) if k == "end")
+    assert asked.stat().st_mtime < end  # it asked while the build held the lock
+    assert p.returncode == 0, err
+    assert out.split()[0] == "True" and "CompileWarning" not in err
+    assert float(out.split()[1]) == pytest.approx(float(np.sum(_values(fun))), rel=1e-12)
+    assert log.read_text().count("start") == 1 and _meta(cache)["builds"] == 1
+    assert f.is_a("External")

@@ -2,7 +2,11 @@
 
 ``compiled(fun, name)`` returns ``fun`` compiled by the system C compiler and loaded with
 ``casadi.external``; without a compiler, or when compilation fails, it returns ``fun``
-itself (CasADi's virtual machine) after one warning.
+itself (CasADi's virtual machine) after one warning.  ``request(fun, name)`` starts the
+same in the background and returns a :class:`Build` whose ``result()`` waits for it: the
+set-up of a run requests its libraries one after another and their compilers run side by
+side (the compiler, hashing and cache writes run in a thread; the CasADi calls, generating
+the source and loading the library, stay in the requesting thread).
 
 The cache (``cache_dir()``, ``$MAGLEV_CTRL_CACHE`` or ``~/.cache/maglev_ctrl``) holds per
 entry ``NAME.so`` and ``NAME.json``; the metadata records the library's size and SHA-256,
@@ -17,7 +21,10 @@ counter.  The rules that keep a damaged cache from crashing a run:
   the new complete file, never a partial one, and a process that has the old library
   mapped keeps its intact copy;
 * building takes an exclusive lock on ``NAME.lock`` (``fcntl.flock``): a second process
-  that needs the same entry waits, re-checks and loads what the first one built.
+  that needs the same entry waits, re-checks and loads what the first one built (in one
+  process, a second request of an entry being built joins that build);
+* the zero array CasADi emits for absent arguments (as long as the longest argument) is
+  made a zero-initialised variable, which takes no room in the library.
 
 ``name`` must identify the function exactly (the simulation kernel puts a hash of the
 function's graph, the CasADi version and the platform in it); the loaded library is also
@@ -38,7 +45,9 @@ import logging
 import os
 import shutil
 import subprocess
+import re
 import tempfile
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -52,7 +61,8 @@ try:  # POSIX; elsewhere builds are not serialised between processes
 except ImportError:  # pragma: no cover
     fcntl = None
 
-__all__ = ["compiler_available", "cache_dir", "compiled", "verify_entry", "CompileWarning"]
+__all__ = ["compiler_available", "cache_dir", "compiled", "request", "Build", "verify_entry",
+           "CompileWarning"]
 
 log = logging.getLogger("maglev_ctrl.codegen")
 
@@ -138,34 +148,50 @@ def _write_atomic(path: Path, data_from: Path | None = None, text: str | None = 
             out.write(text.encode())
 
 
-def _build(fun: ca.Function, name: str, cc: str, what: str) -> None:
-    """Generate C for ``fun``, compile it and store library + metadata in the cache.
-    Raises ``RuntimeError`` with the compiler's first message line when it fails."""
+# CasADi declares a constant zero array as long as the largest argument for arguments that
+# are not given; as a zero-initialised variable it takes no room in the library (the hermite
+# evaluators' 5 M-value grid arguments made it 5 MB) and is still never written
+_ZEROS = re.compile(r"^static const casadi_real casadi_zeros\[(\d+)\] = *\n *\{0\.\};$", re.M)
+
+
+def _generate(fun: ca.Function, name: str, folder: str) -> Path:
+    """The C source of ``fun`` in ``folder`` (CasADi work: done in the requesting thread)."""
+    src = Path(folder) / f"{name}.c"
+    cg = ca.CodeGenerator(src.name, {"with_header": False, "mex": False})
+    cg.add(fun)
+    cg.generate(folder + os.sep)
+    text = src.read_text()
+    lean = _ZEROS.sub(r"static casadi_real casadi_zeros[\1];", text, count=1)
+    if lean != text:
+        src.write_text(lean)
+    return src
+
+
+def _build(src: Path, name: str, cc: str, what: str) -> None:
+    """Compile the generated ``src`` and store library + metadata in the cache (no CasADi
+    call: this runs in a build thread).  Raises ``RuntimeError`` with the compiler's first
+    message line when it fails."""
     so, meta_path, _ = _paths(name)
     try:
         builds = int(json.loads(meta_path.read_text()).get("builds", 0))
     except (OSError, ValueError, AttributeError):
         builds = 0
-    with tempfile.TemporaryDirectory(prefix="maglev_ctrl_cg_") as tmp:
-        src = Path(tmp) / f"{name}.c"
-        cg = ca.CodeGenerator(src.name, {"with_header": False, "mex": False})
-        cg.add(fun)
-        cg.generate(tmp + os.sep)
-        lib = Path(tmp) / f"{name}.so"
-        log.info("compiling %s with %s ...", what or name, cc)
-        t0 = time.perf_counter()
-        res = subprocess.run([cc, *CFLAGS, "-o", str(lib), str(src), "-lm"], capture_output=True, text=True)
-        if res.returncode != 0 or not lib.exists():
-            log.debug("compiler output for %s:\n%s", name, res.stderr)
-            first = next((ln for ln in res.stderr.splitlines() if ln.strip()), f"exit status {res.returncode}")
-            raise RuntimeError(first.strip()[:300])
-        log.info("compiled %s in %.1f s", name, time.perf_counter() - t0)
-        meta = {"name": name, "library_size": lib.stat().st_size, "library_sha256": _sha256(lib),
-                "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": list(CFLAGS),
-                "source_sha256": _sha256(src), "builds": builds + 1,
-                "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    lib = src.with_suffix(".so")
+    log.info("compiling %s with %s ...", what or name, cc)
+    t0 = time.perf_counter()
+    res = subprocess.run([cc, *CFLAGS, "-o", str(lib), str(src), "-lm"], capture_output=True, text=True)
+    if res.returncode != 0 or not lib.exists():
+        log.debug("compiler output for %s:\n%s", name, res.stderr)
+        first = next((ln for ln in res.stderr.splitlines() if ln.strip()), f"exit status {res.returncode}")
+        raise RuntimeError(first.strip()[:300])
+    log.info("compiled %s in %.1f s", name, time.perf_counter() - t0)
+    meta = {"name": name, "library_size": lib.stat().st_size, "library_sha256": _sha256(lib),
+            "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": list(CFLAGS),
+            "source_sha256": _sha256(src), "builds": builds + 1,
+            "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+    with _WRITE_LOCK:  # atomic_write reads the process umask by setting it: one writer at a time
         _write_atomic(so, data_from=lib)
-    _write_atomic(meta_path, text=json.dumps(meta, indent=1) + "\n")
+        _write_atomic(meta_path, text=json.dumps(meta, indent=1) + "\n")
 
 
 @contextlib.contextmanager
@@ -190,37 +216,135 @@ def _load(fun: ca.Function, so: Path) -> ca.Function:
     return ext
 
 
+class Build:
+    """A library requested with :func:`request`: built (if it must be) in a background
+    thread while the caller goes on; :meth:`result` waits for it and gives what
+    :func:`compiled` gives.
+
+    Only the compiler, the hashing and the cache writes run in the thread: CasADi calls
+    (generating the C source, loading the library) stay in the requesting thread, so
+    CasADi is never used from two threads at once.  The warnings of the request are issued
+    by :meth:`result`, in the caller's thread."""
+
+    def __init__(self, fun: ca.Function, name: str, what: str = ""):
+        self.fun, self.name, self.what = fun, name, what
+        self._done: ca.Function | None = None
+        self._warnings: list[str] = []
+        self._error: Exception | None = None
+        self._thread: threading.Thread | None = None
+        self._result_lock = threading.Lock()
+
+    def _start(self) -> None:
+        """Load a verified entry at once, else generate the source and start its build."""
+        fun, name = self.fun, self.name
+        if os.environ.get("MAGLEV_CTRL_NO_COMPILE"):
+            self._done = fun
+            return
+        cc = compiler_available()
+        if cc is None:
+            self._warnings.append("maglev_ctrl: no C compiler found (tried $CC, gcc, cc, clang); using CasADi's "
+                                  "virtual machine (slower)")
+            self._done = fun
+            return
+        try:
+            so, _, _ = _paths(name)
+            problem = verify_entry(name)
+            if problem is None:
+                try:
+                    self._done = _load(fun, so)
+                    return
+                except RuntimeError as exc:  # verified but not loadable (foreign build): rebuild it
+                    problem = f"cannot be loaded: {exc}"
+            folder = tempfile.mkdtemp(prefix="maglev_ctrl_cg_")
+            try:
+                src = _generate(fun, name, folder)
+            except BaseException:
+                shutil.rmtree(folder, ignore_errors=True)
+                raise
+        except (RuntimeError, OSError) as exc:
+            self._error = exc
+            return
+        self._thread = threading.Thread(target=self._build_locked, args=(src, cc, problem),
+                                        name=f"build {name}", daemon=True)
+        self._thread.start()
+
+    def _build_locked(self, src: Path, cc: str, problem: str) -> None:
+        """The build thread: under the entry's lock, build unless another process did."""
+        name = self.name
+        try:
+            so, _, lock_path = _paths(name)
+            with _locked(lock_path):
+                now = verify_entry(name)  # another process may have built it while we waited
+                if now is not None or problem.startswith("cannot be loaded"):
+                    if (now or problem) != "missing":
+                        self._warnings.append(f"maglev_ctrl: compiled-code cache entry {so.name} is damaged "
+                                              f"({now or problem}); rebuilding it")
+                    _build(src, name, cc, self.what)
+        except (RuntimeError, OSError) as exc:
+            self._error = exc
+        finally:
+            shutil.rmtree(src.parent, ignore_errors=True)
+
+    def result(self) -> ca.Function:
+        """The compiled function, or ``fun`` itself after a :class:`CompileWarning` (as
+        :func:`compiled`); waits for the build."""
+        return self._finish(3)
+
+    def _finish(self, stacklevel: int) -> ca.Function:
+        with self._result_lock:
+            if self._thread is not None:
+                self._thread.join()
+                self._thread = None
+                if self._error is None:
+                    try:
+                        self._done = _load(self.fun, _paths(self.name)[0])
+                    except (RuntimeError, OSError) as exc:
+                        self._error = exc
+            if self._error is not None:
+                self._warnings.append(f"maglev_ctrl: could not compile or cache {self.name} ({self._error}); "
+                                      f"using CasADi's virtual machine (slower)")
+                self._done, self._error = self.fun, None
+            for message in self._warnings:
+                warnings.warn(message, CompileWarning, stacklevel=stacklevel)
+            self._warnings = []
+            with _PENDING_LOCK:
+                if _PENDING.get(self.name) is self:
+                    del _PENDING[self.name]
+            return self._done
+
+
+_PENDING: dict[str, Build] = {}  # requested builds not yet collected, by entry name
+_PENDING_LOCK = threading.Lock()
+_WRITE_LOCK = threading.Lock()
+
+
+def request(fun: ca.Function, name: str, what: str = "") -> Build:
+    """Start obtaining ``fun`` compiled as ``name`` (arguments as for :func:`compiled`) and
+    return at once: a verified cache entry is loaded now; otherwise the C source is
+    generated now and compiled in a background thread, so that several libraries
+    requested one after another compile side by side.  ``.result()`` of the returned
+    :class:`Build` waits and gives the function; until then a :func:`compiled` or
+    :func:`request` of the same ``name`` in this process joins the same build."""
+    with _PENDING_LOCK:
+        build = _PENDING.get(name)
+        if build is not None:
+            return build
+        build = _PENDING[name] = Build(fun, name, what)
+    try:
+        build._start()
+    except BaseException:  # e.g. an interrupt while generating: no half-started entry stays
+        with _PENDING_LOCK:
+            del _PENDING[name]
+        raise
+    return build
+
+
 def compiled(fun: ca.Function, name: str, what: str = "") -> ca.Function:
     """``fun`` compiled to C (cached as ``name`` in :func:`cache_dir`), or ``fun`` itself
     after one :class:`CompileWarning` when there is no compiler or compilation fails.
 
     ``name`` identifies the function exactly (put a hash of it in the name); ``what`` is a
     short description for the log ("3d vehicle, 30 girder modes").  With
-    ``MAGLEV_CTRL_NO_COMPILE`` set, ``fun`` is returned without a warning (asked for)."""
-    if os.environ.get("MAGLEV_CTRL_NO_COMPILE"):
-        return fun
-    cc = compiler_available()
-    if cc is None:
-        warnings.warn("maglev_ctrl: no C compiler found (tried $CC, gcc, cc, clang); using CasADi's virtual "
-                      "machine (slower)", CompileWarning, stacklevel=2)
-        return fun
-    try:
-        so, _, lock_path = _paths(name)
-        problem = verify_entry(name)
-        if problem is None:
-            try:
-                return _load(fun, so)
-            except RuntimeError as exc:  # verified but not loadable (foreign build): rebuild it
-                problem = f"cannot be loaded: {exc}"
-        with _locked(lock_path):
-            now = verify_entry(name)  # another process may have built it while we waited
-            if now is not None or problem.startswith("cannot be loaded"):
-                if (now or problem) != "missing":
-                    warnings.warn(f"maglev_ctrl: compiled-code cache entry {so.name} is damaged "
-                                  f"({now or problem}); rebuilding it", CompileWarning, stacklevel=2)
-                _build(fun, name, cc, what)
-            return _load(fun, so)
-    except (RuntimeError, OSError) as exc:
-        warnings.warn(f"maglev_ctrl: could not compile or cache {name} ({exc}); using CasADi's virtual "
-                      f"machine (slower)", CompileWarning, stacklevel=2)
-        return fun
+    ``MAGLEV_CTRL_NO_COMPILE`` set, ``fun`` is returned without a warning (asked for).
+    Waits for the build; :func:`request` is the same without waiting."""
+    return request(fun, name, what)._finish(3)
