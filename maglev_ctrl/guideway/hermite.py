@@ -29,7 +29,7 @@ import numpy as np
 
 from ..simulation import codegen
 
-__all__ = ["CompiledHermite", "compiled_hermite", "quintic_basis", "POINTS"]
+__all__ = ["CompiledHermite", "compiled_hermite", "request_hermite", "quintic_basis", "POINTS"]
 
 POINTS = 2048  # points per compiled call (a shorter call is padded)
 
@@ -123,26 +123,45 @@ class CompiledHermite:
         return out
 
 
-_FUNCTIONS: dict = {}
+_FUNCTIONS: dict = {}  # (tops, M) -> CompiledHermite, None, or the codegen.Build under way
 _LOCK = threading.Lock()
+
+
+def _key(tops, M) -> tuple[tuple[int, ...], int]:
+    return tuple(int(n) for n in tops), int(M)
+
+
+def request_hermite(tops: tuple[int, ...], M: int) -> None:
+    """Start building the evaluator :func:`compiled_hermite` gives for ``(tops, M)`` and
+    return at once (its compiler runs in the background, see
+    :func:`maglev_ctrl.simulation.codegen.request`)."""
+    key = _key(tops, M)
+    with _LOCK:
+        if key not in _FUNCTIONS:
+            _FUNCTIONS[key] = _request(*key)
 
 
 def compiled_hermite(tops: tuple[int, ...], M: int) -> CompiledHermite | None:
     """The compiled evaluator of channels with highest orders ``tops`` on grids of M points
     (built once per process and kept in the compiled-code cache), or None without a C
     compiler (or with ``MAGLEV_CTRL_NO_COMPILE`` set): the NumPy evaluator is then faster
-    than CasADi's virtual machine."""
-    key = (tuple(int(n) for n in tops), int(M))
+    than CasADi's virtual machine.  Waits for a build :func:`request_hermite` started."""
+    key = _key(tops, M)
     got = _FUNCTIONS.get(key, False)
-    if got is not False:
+    if got is None or isinstance(got, CompiledHermite):
         return got
     with _LOCK:
-        if key not in _FUNCTIONS:
-            _FUNCTIONS[key] = _build(*key)
-        return _FUNCTIONS[key]
+        got = _FUNCTIONS.get(key, False)
+        if got is False:
+            got = _request(*key)
+        if isinstance(got, codegen.Build):
+            done = got.result()
+            got = None if done is got.fun else CompiledHermite(key[0], key[1], done)
+        _FUNCTIONS[key] = got
+        return got
 
 
-def _build(tops: tuple[int, ...], M: int) -> CompiledHermite | None:
+def _request(tops: tuple[int, ...], M: int) -> codegen.Build | None:
     if codegen.compiler_available() is None:
         return None
     fun = CompiledHermite.function(tops, M, POINTS)
@@ -150,6 +169,5 @@ def _build(tops: tuple[int, ...], M: int) -> CompiledHermite | None:
     # exactly (cheaper than serialising the graph of a function with 5 M-long arguments)
     h = hashlib.sha256(Path(__file__).read_bytes())
     h.update(f"{fun.name()}|{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
-    done = codegen.compiled(fun, f"maglev_{fun.name()}_{h.hexdigest()[:16]}",
-                            f"irregularity evaluation, channel orders {tops}")
-    return None if done is fun else CompiledHermite(tops, M, done)
+    return codegen.request(fun, f"maglev_{fun.name()}_{h.hexdigest()[:16]}",
+                           f"irregularity evaluation, channel orders {tops}")

@@ -51,7 +51,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..config.params import ParameterError, Params
-from .hermite import compiled_hermite, quintic_basis
+from .hermite import compiled_hermite, quintic_basis, request_hermite
 
 __all__ = [
     "CHANNELS",
@@ -249,6 +249,15 @@ def _check_order(order: Any) -> int:
     if isinstance(order, bool) or order not in (0, 1, 2):
         raise ParameterError(f"derivative order {order!r}; expected 0, 1 or 2")
     return int(order)
+
+
+def _top_orders(requests) -> dict[str, int]:
+    """The highest order asked of each channel, channels in name order (one compiled
+    evaluator per list of orders, whatever order the requests came in)."""
+    top: dict[str, int] = {}
+    for channel, order in requests:
+        top[channel] = max(top.get(channel, 0), order)
+    return dict(sorted(top.items()))
 
 
 class _ProfileBase:
@@ -606,9 +615,7 @@ class IrregularityProfile(_ProfileBase):
         if self.n_harmonics == 0:
             return {r: np.zeros(xa.shape) for r in requests}
         want = {(_check_channel(ch), _check_order(o)) for ch, o in requests}
-        top: dict[str, int] = {}
-        for channel, order in want:
-            top[channel] = max(top.get(channel, 0), order)
+        top = _top_orders(want)
         flat = xa.ravel()
         M, h = self.fast_grid()
         fast = compiled_hermite(tuple(top.values()), M) if flat.size else None
@@ -623,6 +630,14 @@ class IrregularityProfile(_ProfileBase):
         for i in range(0, flat.size, HERMITE_BLOCK):
             self._hermite_block(flat[i:i + HERMITE_BLOCK], grids, want, {r: v[i:i + HERMITE_BLOCK] for r, v in out.items()})
         return {r: out[r].reshape(xa.shape) for r in want}
+
+    def prepare_many(self, orders: dict[str, int]) -> None:
+        """Start building (in the background) the compiled evaluator that
+        :meth:`evaluate_many` uses for the channels and highest orders ``orders``; returns at
+        once (:func:`~maglev_ctrl.guideway.hermite.request_hermite`)."""
+        if self.n_harmonics:
+            top = _top_orders({(_check_channel(ch), _check_order(n)) for ch, n in orders.items()})
+            request_hermite(tuple(top.values()), self.fast_grid()[0])
 
     def _hermite_block(self, x: np.ndarray, grids: dict, want: set, out: dict) -> None:
         """The quintic Hermite interpolation of :meth:`evaluate_many` for one block of points."""

@@ -40,7 +40,7 @@ from scipy.signal import lfilter
 from . import codegen
 from .kernel import GroundSolver, HalfStepInputs
 
-__all__ = ["HalfModalMap", "half_modal_map", "BlockRecursion", "block_recursion"]
+__all__ = ["HalfModalMap", "half_modal_map", "BlockRecursion", "block_recursion", "request_block_recursion"]
 
 
 class BlockRecursion:
@@ -110,28 +110,49 @@ class BlockRecursion:
                 S[j + 1:] = spad[:k]
 
 
-_RECURSIONS: dict = {}
+_RECURSIONS: dict = {}  # m -> BlockRecursion, None, or the codegen.Build under way
 _RECURSIONS_LOCK = threading.Lock()
+
+
+def request_block_recursion(m: int, compiled: bool | None = None) -> None:
+    """Start building the recursion :func:`block_recursion` gives for ``m`` blocks and return
+    at once (its compiler runs in the background, see
+    :func:`maglev_ctrl.simulation.codegen.request`)."""
+    if _wanted(compiled):
+        with _RECURSIONS_LOCK:
+            if m not in _RECURSIONS:
+                _RECURSIONS[m] = _request(m)
 
 
 def block_recursion(m: int, compiled: bool | None = None) -> BlockRecursion | None:
     """The compiled :class:`BlockRecursion` of ``m`` blocks (built once per process and
     kept in the compiled-code cache), or None when compiled code is not wanted
     (``compiled=False``) or not available (no compiler: CasADi's virtual machine would be
-    slower than a NumPy filter)."""
-    want = codegen.compiler_available() is not None if compiled is None else compiled
-    if not want:
+    slower than a NumPy filter).  Waits for a build :func:`request_block_recursion` started."""
+    if not _wanted(compiled):
         return None
-    K = BlockRecursion.K
     with _RECURSIONS_LOCK:
-        if m not in _RECURSIONS:
-            fun = BlockRecursion.function(m, K)
-            h = hashlib.sha256(fun.serialize().encode())
-            h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
-            name = f"maglev_ground_{h.hexdigest()[:16]}_{m}_{K}"
-            done = codegen.compiled(fun, name, f"ground-phase recursion of {m} 2x2 blocks")
-            _RECURSIONS[m] = None if done is fun else BlockRecursion(m, done)
-        return _RECURSIONS[m]
+        got = _RECURSIONS.get(m)
+        if got is None and m not in _RECURSIONS:
+            got = _request(m)
+        if isinstance(got, codegen.Build):
+            done = got.result()
+            got = None if done is got.fun else BlockRecursion(m, done)
+        _RECURSIONS[m] = got
+        return got
+
+
+def _wanted(compiled: bool | None) -> bool:
+    return codegen.compiler_available() is not None if compiled is None else bool(compiled)
+
+
+def _request(m: int) -> codegen.Build:
+    K = BlockRecursion.K
+    fun = BlockRecursion.function(m, K)
+    h = hashlib.sha256(fun.serialize().encode())
+    h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
+    name = f"maglev_ground_{h.hexdigest()[:16]}_{m}_{K}"
+    return codegen.request(fun, name, f"ground-phase recursion of {m} 2x2 blocks")
 
 
 class HalfModalMap(HalfStepInputs):
@@ -167,13 +188,22 @@ class HalfModalMap(HalfStepInputs):
         self.coeffs = np.concatenate([mu_c, *stages])  # Mu, C0, Ch, C1
         one = _block_coefficients(np.ones(self.p0), np.ones(npair, complex))
         self.coeffs_w = np.concatenate([mu_c, np.zeros_like(mu_c), one, np.zeros_like(mu_c)])  # z+ = Mu z + w
-        self.recursion = block_recursion(nz // 2, compiled)
+        self._blocks, self._compiled, self._recursion = nz // 2, compiled, False
+        request_block_recursion(self._blocks, compiled)  # compiled in the background until first needed
         D = np.asarray(solver.D)
         self.drows = np.flatnonzero(np.any(D[:, self.cols] != 0, axis=1))
         self.dcols = self.cols[np.any(D[np.ix_(self.drows, self.cols)] != 0, axis=0)]
         self.D = np.ascontiguousarray(D[np.ix_(self.drows, self.dcols)])
         self.n_out = D.shape[0]
         self._local = threading.local()  # work arrays per thread (a map is shared by the runs of a process)
+
+    @property
+    def recursion(self) -> BlockRecursion | None:
+        """The compiled recursion (:func:`block_recursion`; the first use waits for its
+        build), or None without compiled code."""
+        if self._recursion is False:
+            self._recursion = block_recursion(self._blocks, self._compiled)
+        return self._recursion
 
     def _work(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Work arrays for n steps (leading rows of arrays kept between calls and grown

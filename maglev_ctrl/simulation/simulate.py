@@ -158,9 +158,13 @@ class Simulation:
         plan, h = self.plan, self.sc.dt_s
         t0 = _time.perf_counter()
         with sigint_deferred() as flag:  # SIGINT stops the run between compiled calls
-            kernels = self.window_kernels()
+            # the libraries compile side by side: the irregularity evaluators and the ground
+            # recursion start in the background (first used by the run loop) while this
+            # thread builds the coupled kernel, the longest compile
+            self.inputs.prepare()
             ground = half_modal_map(ground_solver(self.model, h, plan.kernel_outputs, plan.delay, self.compiled),
                                     {r.column for r in self.iface.rail_inputs})
+            kernels = self.window_kernels()
             t_build = _time.perf_counter() - t0
             rec = Recorder(plan, self.girder.maps())
             loop = FixedStepLoop(plan, self.inputs, rec, kernels, ground, self._reporter(on_progress), plan.delay)
