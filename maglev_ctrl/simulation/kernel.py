@@ -1021,8 +1021,24 @@ class CompiledGround(HalfStepInputs):
         self.cm = coupled_model(model, 1, ModalModel([], [], ()), TORSION_COUPLINGS[0], record,
                                 delay.capacity if delay else 0)
         self.h, self.delay = h, delay
-        self.fun = numpy_call(self.cm.chunk(self.CHUNK, compiled))  # NumPy in and out, no DM conversions
+        # the chunk's graph is named after its cache entry; its build runs in the background
+        # (beside the coupled kernel's) until the first run needs it
+        chunk = self.cm.chunk(self.CHUNK, False)
+        want = compiler_available() is not None if compiled is None else compiled
+        what = f"ground phase of the {model.kind} vehicle ({model.magnet} magnet)" + \
+            (f", delay line of {self.cm.n_delay}" if self.cm.n_delay else "")
+        self._chunk = codegen.request(chunk, chunk.name(), what) if want else chunk
+        self._fun = None
         self.P = self.cm.parameter_vector(0.0, [0.0], ModalModel([], [], ()).runtime_parameters())
+
+    @property
+    def fun(self):
+        """The compiled chunk called with NumPy arrays in and out (no DM conversions,
+        :func:`~.numpy_call.numpy_call`); the first use waits for its build."""
+        if self._fun is None:
+            done = self._chunk.result() if isinstance(self._chunk, codegen.Build) else self._chunk
+            self._fun = numpy_call(done)
+        return self._fun
 
     def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
         n, K, h = U0.shape[1], self.CHUNK, self.h
