@@ -216,6 +216,36 @@ def _load(fun: ca.Function, so: Path) -> ca.Function:
     return ext
 
 
+_LOCAL = threading.local()  # the calls of the innermost `meanwhile` block of this thread
+
+
+@contextlib.contextmanager
+def meanwhile(*starts):
+    """Within the block, the first wait for a compiler (:meth:`Build.result` or
+    :func:`compiled` of a library being built) first calls ``starts`` (functions that
+    request other libraries with :func:`request`), so that their compilers run beside the
+    one waited for; the calls not made by the end of the block are made then.  They run in
+    the waiting thread, in the order given."""
+    outer = getattr(_LOCAL, "todo", None)
+    _LOCAL.todo = todo = list(starts)
+    try:
+        yield
+        _LOCAL.todo = None
+        while todo:
+            todo.pop(0)()
+    finally:
+        _LOCAL.todo = outer
+
+
+def _start_meanwhile() -> None:
+    todo, _LOCAL.todo = getattr(_LOCAL, "todo", None), None  # none of them waits for itself
+    try:
+        while todo:
+            todo.pop(0)()
+    finally:
+        _LOCAL.todo = todo
+
+
 class Build:
     """A library requested with :func:`request`: built (if it must be) in a background
     thread while the caller goes on; :meth:`result` waits for it and gives what
@@ -293,6 +323,7 @@ class Build:
     def _finish(self, stacklevel: int) -> ca.Function:
         with self._result_lock:
             if self._thread is not None:
+                _start_meanwhile()
                 self._thread.join()
                 self._thread = None
                 if self._error is None:

@@ -41,6 +41,7 @@ from ..guideway.layout import Layout
 from ..guideway.rail_step import scenario_rail_step, with_rail_step
 from ..guideway.taper import TaperedProfile
 from .assemble import Recorder, assemble_result
+from . import codegen
 from .blas import single_blas_thread
 from .girder_output import GirderOutputs
 from .ground_map import half_modal_map
@@ -158,13 +159,7 @@ class Simulation:
         plan, h = self.plan, self.sc.dt_s
         t0 = _time.perf_counter()
         with sigint_deferred() as flag:  # SIGINT stops the run between compiled calls
-            # the libraries compile side by side: the irregularity evaluators and the ground
-            # recursion start in the background (first used by the run loop) while this
-            # thread builds the coupled kernel, the longest compile
-            self.inputs.prepare()
-            ground = half_modal_map(ground_solver(self.model, h, plan.kernel_outputs, plan.delay, self.compiled),
-                                    {r.column for r in self.iface.rail_inputs})
-            kernels = self.window_kernels()
+            kernels, ground = self._compiled_parts(h)
             t_build = _time.perf_counter() - t0
             rec = Recorder(plan, self.girder.maps())
             loop = FixedStepLoop(plan, self.inputs, rec, kernels, ground, self._reporter(on_progress), plan.delay)
@@ -178,6 +173,22 @@ class Simulation:
             # a later SIGINT only sets the flag: the result of the finished part is assembled
             return assemble_result(plan, rec, self.girder, n_done, complete, messages,
                                    {"build_s": t_build, "run_s": t_run})
+
+    def _compiled_parts(self, h: float) -> tuple[dict, object]:
+        """The :meth:`window_kernels` and the ground phase, their libraries compiled side by
+        side: once the coupled kernel (the longest compile) is being compiled, the ground
+        phase and the irregularity evaluators request theirs (:func:`.codegen.meanwhile`);
+        the run loop's first use of each waits for its build."""
+        plan, ground = self.plan, []
+
+        def start_others() -> None:
+            ground.append(half_modal_map(ground_solver(self.model, h, plan.kernel_outputs, plan.delay,
+                                                       self.compiled), {r.column for r in self.iface.rail_inputs}))
+            self.inputs.prepare()
+
+        with codegen.meanwhile(start_others):
+            kernels = self.window_kernels()
+        return kernels, ground[0]
 
     def _reporter(self, on_progress: Callable[[float], None] | None) -> Callable[[int], None]:
         """Turns work done (vehicle- and girder-steps) into a fraction for ``on_progress``."""
