@@ -294,8 +294,9 @@ class Build:
         except (RuntimeError, OSError) as exc:
             self._error = exc
             return
-        self._thread = threading.Thread(target=self._build_locked, args=(src, cc, problem),
-                                        name=f"build {name}", daemon=True)
+        # not a daemon: a program that ends (or is interrupted) meanwhile first lets the
+        # compiler finish, so the entry is complete in the cache and the sources are removed
+        self._thread = threading.Thread(target=self._build_locked, args=(src, cc, problem), name=f"build {name}")
         self._thread.start()
 
     def _build_locked(self, src: Path, cc: str, problem: str) -> None:
