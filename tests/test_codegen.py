@@ -353,3 +353,34 @@ def test_meanwhile_requests_start_once_the_first_compiler_runs(cache, tmp_path, 
     assert len(calls) == 2 and calls[1][1].result().is_a("External")
     assert log.read_text().count("start") == 2
     assert _meta(cache)["builds"] == 1 and json.loads((cache / "cache_test_fun2.json").read_text())["builds"] == 1
+
+
+@needs_cc
+@pytest.mark.slow
+def test_first_run_compiles_its_libraries_side_by_side(cache, caplog):
+    """The base case with an empty cache: the ground recursion and the irregularity
+    evaluators compile while the coupled kernel compiles (their compile intervals, from
+    the log, overlap the kernel's), every entry is verified afterwards, and the result's
+    ``build_s`` holds the compiles (the run after set-up compiles nothing)."""
+    import logging
+
+    from maglev_ctrl import Simulation, load_scenario
+
+    caplog.set_level(logging.INFO, logger="maglev_ctrl.codegen")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", codegen.CompileWarning)
+        res = Simulation(load_scenario()).run()
+    t_end = time.time()
+    began, ended = {}, {}
+    for r in caplog.records:
+        if r.name == "maglev_ctrl.codegen" and r.getMessage().startswith("compiling "):
+            began[r.getMessage()[len("compiling "):].split(" with ")[0]] = r.created
+        elif r.name == "maglev_ctrl.codegen" and r.getMessage().startswith("compiled "):
+            ended[r.getMessage().split()[1]] = r.created
+    entries = sorted(p.stem for p in cache.glob("*.so"))
+    assert len(began) == len(ended) == len(entries) == 4, (began, entries)
+    assert all(codegen.verify_entry(e) is None for e in entries)
+    kernel = next(k for k in began if "vehicle" in k)
+    kernel_end = next(t for n, t in ended.items() if not n.startswith(("maglev_ground", "maglev_hermite")))
+    assert all(t < kernel_end for k, t in began.items() if k != kernel)  # all started before the kernel ended
+    assert max(ended.values()) <= t_end - res.timing["run_s"]  # every compile ended within the set-up

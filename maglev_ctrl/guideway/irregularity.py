@@ -631,13 +631,14 @@ class IrregularityProfile(_ProfileBase):
             self._hermite_block(flat[i:i + HERMITE_BLOCK], grids, want, {r: v[i:i + HERMITE_BLOCK] for r, v in out.items()})
         return {r: out[r].reshape(xa.shape) for r in want}
 
-    def prepare_many(self, orders: dict[str, int]) -> None:
+    def prepare_many(self, orders: dict[str, int], wait: bool = False) -> None:
         """Start building (in the background) the compiled evaluator that
-        :meth:`evaluate_many` uses for the channels and highest orders ``orders``; returns at
-        once (:func:`~maglev_ctrl.guideway.hermite.request_hermite`)."""
+        :meth:`evaluate_many` uses for the channels and highest orders ``orders`` and return
+        at once (:func:`~maglev_ctrl.guideway.hermite.request_hermite`); with ``wait``, wait
+        for it (:func:`~maglev_ctrl.guideway.hermite.compiled_hermite`)."""
         if self.n_harmonics:
             top = _top_orders({(_check_channel(ch), _check_order(n)) for ch, n in orders.items()})
-            request_hermite(tuple(top.values()), self.fast_grid()[0])
+            (compiled_hermite if wait else request_hermite)(tuple(top.values()), self.fast_grid()[0])
 
     def _hermite_block(self, x: np.ndarray, grids: dict, want: set, out: dict) -> None:
         """The quintic Hermite interpolation of :meth:`evaluate_many` for one block of points."""

@@ -205,6 +205,9 @@ class HalfModalMap(HalfStepInputs):
             self._recursion = block_recursion(self._blocks, self._compiled)
         return self._recursion
 
+    def wait_built(self) -> None:
+        _ = self.recursion  # the first use waits for the build
+
     def _work(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Work arrays for n steps (leading rows of arrays kept between calls and grown
         when needed): a fresh multi-megabyte array costs its page faults on every chunk

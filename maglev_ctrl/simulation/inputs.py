@@ -35,17 +35,18 @@ class RailInputs:
         self._groups = iface.rail_input_groups()
         self._plan = _evaluation_plan(self._groups)
 
-    def prepare(self) -> None:
+    def prepare(self, wait: bool = False) -> None:
         """Start building, in the background, the compiled code the profile will use for
-        this object's evaluations (a profile with a ``prepare_many(orders)`` method, e.g.
-        :meth:`IrregularityProfile.prepare_many
+        this object's evaluations (a profile with a ``prepare_many(orders, wait)`` method,
+        e.g. :meth:`IrregularityProfile.prepare_many
         <maglev_ctrl.guideway.irregularity.IrregularityProfile.prepare_many>`, reached
-        through its wrappers); returns at once, the first call waits for what it needs."""
+        through its wrappers) and return at once; with ``wait``, wait until it is built
+        (without, the first evaluation waits for what it needs)."""
         prepare = getattr(self.profile, "prepare_many", None)
         if prepare is None or self.profile.is_zero:
             return
         for _, orders, _ in self._plan:
-            prepare(orders)
+            prepare(orders, wait)
 
     def __call__(self, t: np.ndarray, vehicles: Sequence[int] | None = None) -> np.ndarray:
         """Inputs of the given vehicles (default all) at times ``t``: array

@@ -952,6 +952,10 @@ class HalfStepInputs:
     def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
         return self.run(x0, U[:, 0:-1:2], U[:, 1::2], U[:, 2::2], t0)
 
+    def wait_built(self) -> None:
+        """Wait until the compiled code of this ground phase is built and loaded (its first
+        run would wait otherwise); nothing to wait for here."""
+
 
 class GroundSolver(HalfStepInputs):
     """Classical RK4 for one vehicle on rigid ground, evaluated exactly as the compiled
@@ -1039,6 +1043,9 @@ class CompiledGround(HalfStepInputs):
             done = self._chunk.result() if isinstance(self._chunk, codegen.Build) else self._chunk
             self._fun = numpy_call(done)
         return self._fun
+
+    def wait_built(self) -> None:
+        _ = self.fun  # the first use waits for the build
 
     def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
         n, K, h = U0.shape[1], self.CHUNK, self.h

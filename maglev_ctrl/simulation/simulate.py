@@ -178,7 +178,7 @@ class Simulation:
         """The :meth:`window_kernels` and the ground phase, their libraries compiled side by
         side: once the coupled kernel (the longest compile) is being compiled, the ground
         phase and the irregularity evaluators request theirs (:func:`.codegen.meanwhile`);
-        the run loop's first use of each waits for its build."""
+        then it waits for all (so that a result's ``build_s`` holds every compile)."""
         plan, ground = self.plan, []
 
         def start_others() -> None:
@@ -188,6 +188,8 @@ class Simulation:
 
         with codegen.meanwhile(start_others):
             kernels = self.window_kernels()
+        ground[0].wait_built()
+        self.inputs.prepare(wait=True)
         return kernels, ground[0]
 
     def _reporter(self, on_progress: Callable[[float], None] | None) -> Callable[[int], None]:
