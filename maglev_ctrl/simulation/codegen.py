@@ -6,7 +6,9 @@ itself (CasADi's virtual machine) after one warning.  ``request(fun, name)`` sta
 same in the background and returns a :class:`Build` whose ``result()`` waits for it: the
 set-up of a run requests its libraries one after another and their compilers run side by
 side (the compiler, hashing and cache writes run in a thread; the CasADi calls, generating
-the source and loading the library, stay in the requesting thread).
+the source and loading the library, stay in the requesting thread).  Within
+``with meanwhile(start): ...`` the first wait for a compiler first calls ``start``, which
+requests other libraries: the longest compile starts first, the others beside it.
 
 The cache (``cache_dir()``, ``$MAGLEV_CTRL_CACHE`` or ``~/.cache/maglev_ctrl``) holds per
 entry ``NAME.so`` and ``NAME.json``; the metadata records the library's size and SHA-256,
@@ -61,7 +63,7 @@ try:  # POSIX; elsewhere builds are not serialised between processes
 except ImportError:  # pragma: no cover
     fcntl = None
 
-__all__ = ["compiler_available", "cache_dir", "compiled", "request", "Build", "verify_entry",
+__all__ = ["compiler_available", "cache_dir", "compiled", "request", "Build", "meanwhile", "verify_entry",
            "CompileWarning"]
 
 log = logging.getLogger("maglev_ctrl.codegen")
