@@ -357,30 +357,42 @@ def test_meanwhile_requests_start_once_the_first_compiler_runs(cache, tmp_path, 
 
 @needs_cc
 @pytest.mark.slow
-def test_first_run_compiles_its_libraries_side_by_side(cache, caplog):
-    """The base case with an empty cache: the ground recursion and the irregularity
-    evaluators compile while the coupled kernel compiles (their compile intervals, from
-    the log, overlap the kernel's), every entry is verified afterwards, and the result's
-    ``build_s`` holds the compiles (the run after set-up compiles nothing)."""
-    import logging
-
-    from maglev_ctrl import Simulation, load_scenario
-
-    caplog.set_level(logging.INFO, logger="maglev_ctrl.codegen")
-    with warnings.catch_warnings():
-        warnings.simplefilter("error", codegen.CompileWarning)
-        res = Simulation(load_scenario()).run()
-    t_end = time.time()
+def test_first_run_compiles_its_libraries_side_by_side(cache):
+    """The base case with an empty cache, in a fresh process (this one may hold the compiled
+    kernel from an earlier test): the ground recursion and the irregularity evaluators
+    compile while the coupled kernel compiles (their compile intervals, from the log,
+    overlap the kernel's), every entry is verified afterwards, and the result's ``build_s``
+    holds the compiles (the run after set-up compiles nothing)."""
+    code = textwrap.dedent("""
+        import json, logging, sys, time, warnings
+        from maglev_ctrl import Simulation, load_scenario
+        from maglev_ctrl.simulation import codegen
+        events = []
+        class Keep(logging.Handler):
+            def emit(self, record):
+                events.append((record.created, record.getMessage()))
+        log = logging.getLogger("maglev_ctrl.codegen")
+        log.setLevel(logging.INFO)
+        log.addHandler(Keep())
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", codegen.CompileWarning)
+            res = Simulation(load_scenario()).run()
+        print(json.dumps({"events": events, "t_end": time.time(), "run_s": res.timing["run_s"]}))
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ),
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    doc = json.loads(out.stdout.strip().splitlines()[-1])
     began, ended = {}, {}
-    for r in caplog.records:
-        if r.name == "maglev_ctrl.codegen" and r.getMessage().startswith("compiling "):
-            began[r.getMessage()[len("compiling "):].split(" with ")[0]] = r.created
-        elif r.name == "maglev_ctrl.codegen" and r.getMessage().startswith("compiled "):
-            ended[r.getMessage().split()[1]] = r.created
+    for created, msg in doc["events"]:
+        if msg.startswith("compiling "):
+            began[msg[len("compiling "):].split(" with ")[0]] = created
+        elif msg.startswith("compiled "):
+            ended[msg.split()[1]] = created
     entries = sorted(p.stem for p in cache.glob("*.so"))
     assert len(began) == len(ended) == len(entries) == 4, (began, entries)
     assert all(codegen.verify_entry(e) is None for e in entries)
     kernel = next(k for k in began if "vehicle" in k)
     kernel_end = next(t for n, t in ended.items() if not n.startswith(("maglev_ground", "maglev_hermite")))
     assert all(t < kernel_end for k, t in began.items() if k != kernel)  # all started before the kernel ended
-    assert max(ended.values()) <= t_end - res.timing["run_s"]  # every compile ended within the set-up
+    assert max(ended.values()) <= doc["t_end"] - doc["run_s"]  # every compile ended within the set-up
