@@ -172,9 +172,9 @@ class Recorder:
                                                                                 first // self.every + n)
 
     def store_vehicle(self, i: int, n0: int, Y: np.ndarray) -> None:
-        """Outputs of vehicle i at steps n0, n0 + 1, ...: the rows of ``plan.record`` (stored
-        and tracked), then those of ``plan.tracked`` when present (for the magnet
-        summaries only)."""
+        """Outputs of vehicle i at steps n0, n0 + 1, ...: the rows of ``plan.read_outputs``,
+        i.e. those of ``plan.record`` (stored and tracked), then those of ``plan.tracked``
+        when present (for the magnet summaries only); every phase hands them in this order."""
         if Y.shape[1] == 0:
             return
         if self.plan.record:

@@ -156,7 +156,8 @@ def run_cvodes(sim: "Simulation", on_progress: Callable[[float], None] | None = 
     plan, sc = sim.plan, sim.sc
     h, N, Nv = sc.dt_s, plan.n_steps, sc.n_vehicles
     t0 = _time.perf_counter()
-    cm = coupled_model(sim.model, Nv, plan.modes, plan.p["guideway.torsion_coupling"], plan.kernel_outputs)
+    # nothing of this model is compiled: it returns just the outputs the run reads
+    cm = coupled_model(sim.model, Nv, plan.modes, plan.p["guideway.torsion_coupling"], plan.read_outputs)
     P = cm.parameter_vector(sc.speed, plan.X0, plan.modal_parameters())
     grid = h * np.arange(N)  # the states at the start of every step
     inputs = SplineRailInputs(sim.profile, sim.iface, sim.model.n_inputs, plan.X0, sc.speed,

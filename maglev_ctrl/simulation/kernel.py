@@ -286,6 +286,16 @@ class CoupledModel:
         """The vehicle's interface (read only on a girder: a vehicle-only model needs none)."""
         return self.model.interface
 
+    def output_rows(self, names: Sequence[str]) -> np.ndarray:
+        """Rows of the outputs ``names`` within one slot's block of ``Y`` (``n_rec`` rows per
+        slot, in the order of :attr:`record_outputs`); raises ``KeyError`` for an output the
+        model does not return."""
+        where = {n: r for r, n in enumerate(self.record_outputs)}
+        missing = [n for n in names if n not in where]
+        if missing:
+            raise KeyError(f"internal error: the coupled model does not return the outputs {missing}")
+        return np.array([where[n] for n in names], dtype=int)
+
     # ------------------------------------------------------------ parameters
     def with_vehicle(self, model: VehicleModel) -> "CoupledModel":
         """This coupled model (its functions and compiled chunks, shared) for another vehicle

@@ -14,7 +14,7 @@
   the magnet and the peak contact force of the event.
 
 :class:`MagnetTracker` is fed by the :class:`~.assemble.Recorder` with every stored step;
-the rows it reads are ``plan.kernel_outputs`` (recorded plus ``plan.tracked``).  The keys
+it looks its rows up by name in ``plan.read_outputs`` (recorded plus ``plan.tracked``).  The keys
 are declared in :data:`maglev_ctrl.simulation.channels.SUMMARIES`.
 """
 
@@ -52,7 +52,7 @@ class MagnetTracker:
         self.plan = plan
         m = plan.model
         self.mode = "none" if not m.n_loops else ("linear" if m.magnet == "linear" else "nonlinear")
-        rows = {n: i for i, n in enumerate(plan.kernel_outputs)}
+        rows = {n: i for i, n in enumerate(plan.read_outputs)}
         self.loops, self.mags = (m.loop_names(), m.groups["magnets"]) if m.n_loops else ([], [])
         self.mag_x = np.array([pt.x for pt in m.interface.magnets]) if m.n_loops else np.zeros(0)
         self.h, Nv = plan.sc.dt_s, plan.sc.n_vehicles
@@ -78,8 +78,8 @@ class MagnetTracker:
 
     # ------------------------------------------------------------------ per chunk
     def store(self, i: int, n0: int, Y: np.ndarray) -> None:
-        """Outputs ``Y`` (rows of ``plan.kernel_outputs``) of vehicle i at steps n0, n0 + 1, ..."""
-        if self.mode == "none" or Y.shape[1] == 0 or Y.shape[0] < len(self.plan.kernel_outputs):
+        """Outputs ``Y`` (rows of ``plan.read_outputs``) of vehicle i at steps n0, n0 + 1, ..."""
+        if self.mode == "none" or Y.shape[1] == 0 or Y.shape[0] < len(self.plan.read_outputs):
             return
         if self.mode == "linear":
             self._validity(i, n0, Y)

@@ -27,6 +27,7 @@ from .kernel import DelayLine, delay_capacity
 from .timeline import Timeline
 
 __all__ = ["SimulationError", "RunPlan", "check_run", "build_layout", "record_names", "tracked_names",
+           "kernel_output_names",
            "rk4_step_limit", "plan_vehicle", "plan_delay",
            "parked_positions", "initial_mode_index",
            "memory_estimate", "MEMORY_FRACTION", "FAMILIES_2D", "reference_offset"]
@@ -148,9 +149,18 @@ class RunPlan:
     delay: DelayLine | None = None  # the loop delay line (controller.loop_delay_s > 0)
 
     @property
-    def kernel_outputs(self) -> tuple:
-        """The vehicle outputs every compiled step returns: the recorded ones, then the tracked."""
+    def read_outputs(self) -> tuple:
+        """The vehicle outputs the run reads at every step, in the order the
+        :class:`~.assemble.Recorder` is handed them: the recorded ones, then the tracked."""
         return tuple(self.record) + tuple(self.tracked)
+
+    @functools.cached_property
+    def kernel_outputs(self) -> tuple:
+        """The vehicle outputs every compiled coupled step returns (:func:`kernel_output_names`):
+        the same for every selection of recorded channels within the default groups, so that
+        those runs share one compiled kernel; the run picks :attr:`read_outputs` out of them
+        by index (:meth:`~.kernel.CoupledModel.output_rows`)."""
+        return kernel_output_names(self.model, self.read_outputs)
 
     @property
     def n_modes(self) -> int:
@@ -288,6 +298,17 @@ def plan_delay(sc: Scenario, p: Params, model: VehicleModel) -> DelayLine | None
                               f"controller.loop_delay_s = {tau!r}; expected 'rk4' (only the fixed-step path has the "
                               f"delay line) or a loop delay of 0")
     return DelayLine(tau, sc.dt_s, delay_capacity(tau, sc.dt_s))
+
+
+def kernel_output_names(model: VehicleModel, read: Sequence[str] = ()) -> tuple[str, ...]:
+    """The outputs a compiled coupled step of ``model`` returns for a run that reads the
+    outputs ``read``: the outputs of the default recorded groups
+    (``Scenario.vehicle_channels``) and every tracked output (:func:`tracked_names`), and
+    any of ``read`` outside them (such a run gets a kernel of its own), in the model's
+    output order."""
+    default = record_names(model, Scenario.vehicle_channels)
+    want = set(default) | set(tracked_names(model, ())) | set(read)
+    return tuple(n for n in model.output_names if n in want)
 
 
 def tracked_names(model: VehicleModel, record: Sequence[str]) -> tuple[str, ...]:

@@ -85,6 +85,7 @@ class FixedStepLoop:
         self.n_girder = 0  # steps of the girder time line done
         self.flag = [False]
         self._ubuf: dict = {}  # the chunks' input arrays (_input_buffers)
+        self._rows: dict = {}  # the chunks' rows read (_read_rows)
 
     def start_parked(self, mode_index: int | None, mode_velocity: float) -> None:
         """A parked run (speed 0) starts from the static state of the vehicles on the
@@ -242,19 +243,29 @@ class FixedStepLoop:
                 self._store_chunk(seg, win, cm, Xe.ravel(), Y, G, ts, hs, on_grid, j, k)
             j += k
 
+    def _read_rows(self, cm, n: int) -> np.ndarray:
+        """Rows of the compiled chunk's ``Y`` holding ``plan.read_outputs`` of the first ``n``
+        slots, slot after slot (found once per coupled model and slot count)."""
+        key = (id(cm), n)
+        if key not in self._rows:
+            rows = cm.output_rows(self.plan.read_outputs)
+            self._rows[key] = np.concatenate([s * cm.n_rec + rows for s in range(n)]) if n else rows[:0]
+        return self._rows[key]
+
     def _store_chunk(self, seg, win, cm, Xe, Y, G, ts, hs, on_grid, j, k) -> None:
         """Record one chunk's steps on the grid, advance the free modes alike and take its
         end state."""
         plan, rec, act, K = self.plan, self.rec, seg.active, cm.n_vehicles
-        h, nx, nm, n_rec = plan.sc.dt_s, self.nxe, plan.n_modes, cm.n_rec
+        h, nx, nm, n_read = plan.sc.dt_s, self.nxe, plan.n_modes, len(plan.read_outputs)
         idx, free, nw = win.index, win.free, cm.nm
         keep = np.flatnonzero(on_grid[j:j + k])
-        Y, G = Y[:n_rec * len(act)][:, keep], G[:, keep]  # the occupied slots' outputs
+        # one gather: the rows the run reads (plan.read_outputs) of the occupied slots' outputs
+        Y, G = Y[np.ix_(self._read_rows(cm, len(act)), keep)], G[:, keep]
         qf, qdf, Qf, QDDf = win.free_steps.run(self.q[free], self.qd[free], hs[j:j + k])
         if len(keep):
             n = int(round(ts[j + keep[0]] / h))
             for s, i in enumerate(act):
-                rec.store_vehicle(i, n, Y[s * n_rec:(s + 1) * n_rec])
+                rec.store_vehicle(i, n, Y[s * n_read:(s + 1) * n_read])
             Q, QDD = np.empty((nm, len(keep))), np.empty((nm, len(keep)))
             Q[idx], QDD[idx], Q[free], QDD[free] = G[:nw], G[nw:], Qf[:, keep], QDDf[:, keep]
             rec.store_girder(n, Q, QDD)
