@@ -29,12 +29,12 @@ def _girder(plan) -> GirderOutputs:
 
 
 def _outputs(plan, seed: int = 3):
-    """Random vehicle outputs (every kernel output of every vehicle, zero over the first 500
+    """Random vehicle outputs (every output the run reads of every vehicle, zero over the first 500
     steps: a vehicle at rest) and modal histories over the plan's steps, with exact repeats
     of values (ties of the extremes)."""
     rng = np.random.default_rng(seed)
     N, nm = plan.n_steps, plan.n_modes
-    Y = rng.standard_normal((plan.sc.n_vehicles, len(plan.kernel_outputs), N)) * 1e-3
+    Y = rng.standard_normal((plan.sc.n_vehicles, len(plan.read_outputs), N)) * 1e-3
     Y[:, :, :500] = 0.0
     Y[:, :, N // 3] = Y[:, :, N // 5]  # the same value at two steps: the earlier one is the extreme's time
     Q, QDD = rng.standard_normal((nm, N)), rng.standard_normal((nm, N))
