@@ -68,7 +68,8 @@ def kernel_slots(slots: int) -> int:
     the window at once: the smallest power of two >= ``slots``, at least
     :data:`MIN_KERNEL_SLOTS`, so that runs of different vehicle counts on the window (1 to
     4, 5 to 8, ...) share one compiled code: a 1-vehicle run and a train with up to 4
-    vehicles on a span at once that record the same outputs run one library.  An empty
+    vehicles on a span at once run one library (whatever channels they record within the
+    default groups: :attr:`~.plan.RunPlan.kernel_outputs`).  An empty
     slot runs no vehicle code and takes no part in the step's state operations
     (:meth:`~.kernel.CoupledModel.parameter_vector` ``occupied``): about 0.3 us per empty
     slot and step of the base case's compiled chunk, 11.5 us with its vehicle."""
