@@ -57,6 +57,7 @@ from pathlib import Path
 import casadi as ca
 
 from .atomic import atomic_write
+from .csplit import split_source
 
 try:  # POSIX; elsewhere builds are not serialised between processes
     import fcntl
@@ -68,7 +69,9 @@ __all__ = ["compiler_available", "cache_dir", "compiled", "request", "Build", "m
 
 log = logging.getLogger("maglev_ctrl.codegen")
 
-CFLAGS = ("-O2", "-shared", "-fPIC")
+OPTIMIZE = "-O2"  # the default optimisation level; request(optimize=...) per library
+CFLAGS = ("-shared", "-fPIC")
+MAX_UNITS = 3  # a large generated file is compiled as at most this many units side by side
 
 
 class CompileWarning(UserWarning):
@@ -169,7 +172,29 @@ def _generate(fun: ca.Function, name: str, folder: str) -> Path:
     return src
 
 
-def _build(src: Path, name: str, cc: str, what: str) -> None:
+def _compile_split(cc: str, src: Path, lib: Path, optimize: str) -> subprocess.CompletedProcess | None:
+    """Compile ``src`` into ``lib`` as translation units side by side, one per core
+    (:func:`~.csplit.split_source`), then link them; None when the file is not worth
+    splitting (or this machine has one core): the caller compiles it whole, as it does
+    when this fails."""
+    parts = split_source(src.read_text(), MAX_UNITS if (os.cpu_count() or 1) > 1 else 1)
+    if parts is None:
+        return None
+    units = []
+    for k, text in enumerate(parts):
+        unit = src.with_name(f"{src.stem}_unit{k}.c")
+        unit.write_text(text)
+        units.append(unit)
+    procs = [subprocess.Popen([cc, optimize, "-fPIC", "-c", "-o", str(u.with_suffix(".o")), str(u)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for u in units]
+    errors = [p.communicate()[1] for p in procs]
+    if any(p.returncode for p in procs):
+        return subprocess.CompletedProcess(procs[0].args, 1, "", "\n".join(errors))
+    return subprocess.run([cc, "-shared", "-o", str(lib), *[str(u.with_suffix(".o")) for u in units], "-lm"],
+                          capture_output=True, text=True)
+
+
+def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE) -> None:
     """Compile the generated ``src`` and store library + metadata in the cache (no CasADi
     call: this runs in a build thread).  Raises ``RuntimeError`` with the compiler's first
     message line when it fails."""
@@ -181,14 +206,19 @@ def _build(src: Path, name: str, cc: str, what: str) -> None:
     lib = src.with_suffix(".so")
     log.info("compiling %s with %s ...", what or name, cc)
     t0 = time.perf_counter()
-    res = subprocess.run([cc, *CFLAGS, "-o", str(lib), str(src), "-lm"], capture_output=True, text=True)
+    res = _compile_split(cc, src, lib, optimize)
+    if res is None or res.returncode != 0 or not lib.exists():
+        if res is not None:
+            log.debug("split compile of %s failed, compiling it whole:\n%s", name, res.stderr)
+        res = subprocess.run([cc, optimize, *CFLAGS, "-o", str(lib), str(src), "-lm"], capture_output=True,
+                             text=True)
     if res.returncode != 0 or not lib.exists():
         log.debug("compiler output for %s:\n%s", name, res.stderr)
         first = next((ln for ln in res.stderr.splitlines() if ln.strip()), f"exit status {res.returncode}")
         raise RuntimeError(first.strip()[:300])
     log.info("compiled %s in %.1f s", name, time.perf_counter() - t0)
     meta = {"name": name, "library_size": lib.stat().st_size, "library_sha256": _sha256(lib),
-            "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": list(CFLAGS),
+            "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": [optimize, *CFLAGS],
             "source_sha256": _sha256(src), "builds": builds + 1,
             "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     with _WRITE_LOCK:  # atomic_write reads the process umask by setting it: one writer at a time
@@ -258,8 +288,8 @@ class Build:
     CasADi is never used from two threads at once.  The warnings of the request are issued
     by :meth:`result`, in the caller's thread."""
 
-    def __init__(self, fun: ca.Function, name: str, what: str = ""):
-        self.fun, self.name, self.what = fun, name, what
+    def __init__(self, fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE):
+        self.fun, self.name, self.what, self.optimize = fun, name, what, optimize
         self._done: ca.Function | None = None
         self._warnings: list[str] = []
         self._error: Exception | None = None
@@ -312,7 +342,7 @@ class Build:
                     if (now or problem) != "missing":
                         self._warnings.append(f"maglev_ctrl: compiled-code cache entry {so.name} is damaged "
                                               f"({now or problem}); rebuilding it")
-                    _build(src, name, cc, self.what)
+                    _build(src, name, cc, self.what, self.optimize)
         except (RuntimeError, OSError) as exc:
             self._error = exc
         finally:
@@ -352,18 +382,20 @@ _PENDING_LOCK = threading.Lock()
 _WRITE_LOCK = threading.Lock()
 
 
-def request(fun: ca.Function, name: str, what: str = "") -> Build:
+def request(fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE) -> Build:
     """Start obtaining ``fun`` compiled as ``name`` (arguments as for :func:`compiled`) and
     return at once: a verified cache entry is loaded now; otherwise the C source is
     generated now and compiled in a background thread, so that several libraries
     requested one after another compile side by side.  ``.result()`` of the returned
     :class:`Build` waits and gives the function; until then a :func:`compiled` or
-    :func:`request` of the same ``name`` in this process joins the same build."""
+    :func:`request` of the same ``name`` in this process joins the same build.
+    ``optimize`` is the compiler's optimisation option (``"-O1"`` for a library whose
+    compile time matters more than a few per cent of its speed)."""
     with _PENDING_LOCK:
         build = _PENDING.get(name)
         if build is not None:
             return build
-        build = _PENDING[name] = Build(fun, name, what)
+        build = _PENDING[name] = Build(fun, name, what, optimize)
     try:
         build._start()
     except BaseException:  # e.g. an interrupt while generating: no half-started entry stays

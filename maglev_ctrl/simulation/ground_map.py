@@ -146,13 +146,18 @@ def _wanted(compiled: bool | None) -> bool:
     return codegen.compiler_available() is not None if compiled is None else bool(compiled)
 
 
+GROUND_OPTIMIZE = "-O1"
+
+
 def _request(m: int) -> codegen.Build:
     K = BlockRecursion.K
     fun = BlockRecursion.function(m, K)
     h = hashlib.sha256(fun.serialize().encode())
     h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
     name = f"maglev_ground_{h.hexdigest()[:16]}_{m}_{K}"
-    return codegen.request(fun, name, f"ground-phase recursion of {m} 2x2 blocks")
+    # -O1: 0.8 s to compile against 2.4 s at -O2, for a recursion 14 % slower (58 against
+    # 51 us per 64 steps; about 1 % of a base-case run), so that a first run's compiles fit
+    return codegen.request(fun, name, f"ground-phase recursion of {m} 2x2 blocks", optimize=GROUND_OPTIMIZE)
 
 
 class HalfModalMap(HalfStepInputs):
