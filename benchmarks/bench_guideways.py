@@ -72,7 +72,9 @@ class Case:
 
     def chunk_step_s(self, repeat: int) -> float:
         """Median CPU time per step of one compiled chunk call (CHUNK steps) on the span,
-        through :func:`~maglev_ctrl.simulation.numpy_call.numpy_call` as the run loop calls it."""
+        through :func:`~maglev_ctrl.simulation.numpy_call.numpy_call` as the run loop calls it
+        (the coupled model of the layout with one vehicle slot: the run's kernel has four, three
+        of them empty, 0.3 us per step each)."""
         cm = self.sim.coupled_model()
         chunk = numpy_call(cm.chunk(CHUNK))
         sc = self.cfg.scenario

@@ -185,13 +185,13 @@ def main() -> int:
 
     build = child("import time\nfrom maglev_ctrl.simulation.simulate import Simulation\n"
                   "t0, c0 = time.perf_counter(), time.process_time(); sim = Simulation()\n"
-                  "t1, c1 = time.perf_counter(), time.process_time(); cm = sim.coupled_model(); cm.chunk(128)\n"
+                  "t1, c1 = time.perf_counter(), time.process_time(); sim.window_kernels()\n"
                   "OUT = {'setup_s': t1 - t0, 'build_s': time.perf_counter() - t1, "
                   "'cpu_s': time.process_time() - c0}")
     total = build["setup_s"] + build["build_s"]
     row("base case, fresh process, cached code: set-up + build", total, "s", "<= 1 s", None, total <= 1.0,
         build["cpu_s"], None, build["cpu_s"] <= 1.0)
-    row("  of which the coupled model's build and code load", build["build_s"], "s")
+    row("  of which the run's coupled kernels' build and code load", build["build_s"], "s")
     if not a.quick:
         sim = Simulation(base, compiled=False)
         t0, c0 = time.perf_counter(), time.process_time()
