@@ -106,3 +106,24 @@ def test_base_case_and_train_compile_one_library(tmp_path):
                          timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
     assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 1]
+
+
+def test_nonlinear_ground_phase_shares_its_step_across_recorded_channels(short):
+    """The ground phase of the nonlinear vehicle (its compiled vehicle-only step) returns
+    the kernel's outputs whatever a run records: a run recording only the gaps uses the
+    step of a default-channel run (the same structure hash, which names its library) and
+    records the same values bit for bit (2D, short layout, normal irregularity)."""
+    from maglev_ctrl.simulation.kernel import ground_solver
+
+    sims = [Simulation(short.scenario(model="2d", magnet_model="nonlinear", **{"output.vehicle_channels": ch}),
+                       compiled=False) for ch in (["gaps"], ["gaps", "currents", "forces", "cabin"])]
+    steps = [ground_solver(s.model, s.sc.dt_s, s.plan.read_outputs, s.plan.delay, False, s.plan.kernel_outputs)
+             for s in sims]
+    assert steps[0] is not steps[1] and steps[0].cm.model_hash() == steps[1].cm.model_hash()
+    gaps, full = (s.run() for s in sims)
+    assert not any(n.endswith(".current") for n in gaps.channels)
+    for name in gaps.channels:
+        np.testing.assert_array_equal(gaps[name], full[name], err_msg=name)
+    assert any(np.abs(gaps[n]).max() > 0 for n in gaps.channels if n.endswith(".gap"))
+    for key in ("gap_min_m", "gap_deviation_max_m", "girder_midspan_deflection_max_m"):
+        assert gaps.summary[key] == full.summary[key], key

@@ -1026,14 +1026,19 @@ class CompiledGround(HalfStepInputs):
     """One vehicle alone on rigid ground through the compiled RK4 step of the vehicle-only
     coupled model (no girder modes): the ground phase of a nonlinear vehicle or of one
     with a delay line, where the exact LTI map of :class:`GroundSolver` does not apply.
-    ``run`` has :meth:`GroundSolver.run`'s contract; the state carries the delay buffer."""
+    ``run`` has :meth:`GroundSolver.run`'s contract; the state carries the delay buffer.
+    The compiled step returns the outputs ``outputs`` (default ``record``; a superset shared
+    by every run's selection of recorded channels, so that they share one library) and
+    ``run`` returns the rows of ``record``."""
 
     CHUNK = 512  # steps per compiled call (the last call of a run is padded with h = 0)
 
     def __init__(self, model: VehicleModel, h: float, record: tuple, delay: DelayLine | None,
-                 compiled: bool | None = None):
-        self.cm = coupled_model(model, 1, ModalModel([], [], ()), TORSION_COUPLINGS[0], record,
-                                delay.capacity if delay else 0)
+                 compiled: bool | None = None, outputs: tuple | None = None):
+        self.cm = coupled_model(model, 1, ModalModel([], [], ()), TORSION_COUPLINGS[0],
+                                tuple(record) if outputs is None else tuple(outputs), delay.capacity if delay else 0)
+        self.rows = self.cm.output_rows(record)
+        self._all_rows = np.array_equal(self.rows, np.arange(self.cm.n_rec))
         self.h, self.delay = h, delay
         # the chunk's graph is named after its cache entry; its build runs in the background
         # (beside the coupled kernel's) until the first run needs it
@@ -1069,8 +1074,8 @@ class CompiledGround(HalfStepInputs):
             extra = [self.delay.weights(tt[0], hh[0], hh[0] > 0)] if self.delay else []
             Xe, Y, _ = self.fun(x, tt, hh, *pad, self.P, *extra)
             x = Xe.ravel()
-            Ys.append(Y[:, :k])
-        return x, np.hstack(Ys) if Ys else np.zeros((self.cm.n_rec, 0))
+            Ys.append(Y[:, :k] if self._all_rows else Y[self.rows, :k])
+        return x, np.hstack(Ys) if Ys else np.zeros((len(self.rows), 0))
 
 
 _COUPLED: dict = {}  # one coupled model per structure
@@ -1100,14 +1105,17 @@ _GROUND: dict = {}
 
 
 def ground_solver(model: VehicleModel, h: float, record: tuple, delay: DelayLine | None = None,
-                  compiled: bool | None = None):
+                  compiled: bool | None = None, outputs: tuple | None = None):
     """The ground phase of a vehicle model for step h, built once per process: the exact
     RK4 map :class:`GroundSolver` of the linear vehicle without a delay, else the compiled
-    vehicle-only step :class:`CompiledGround`."""
-    key = (model.model_hash, h, record, delay.capacity if delay else 0, delay.tau if delay else 0.0, compiled)
+    vehicle-only step :class:`CompiledGround` (compiled with the outputs ``outputs``, a
+    superset of ``record`` such as the coupled kernel's, so that runs recording other
+    channels share its library)."""
+    key = (model.model_hash, h, record, delay.capacity if delay else 0, delay.tau if delay else 0.0, compiled,
+           outputs)
     if key not in _GROUND:
         if model.magnet == "linear" and delay is None:
             _GROUND[key] = GroundSolver(model, h, model.index(list(record), "outputs"), compiled)
         else:
-            _GROUND[key] = CompiledGround(model, h, record, delay, compiled)
+            _GROUND[key] = CompiledGround(model, h, record, delay, compiled, outputs)
     return _GROUND[key]

@@ -183,8 +183,9 @@ class Simulation:
         plan, ground = self.plan, []
 
         def start_others() -> None:
-            ground.append(half_modal_map(ground_solver(self.model, h, plan.read_outputs, plan.delay,
-                                                       self.compiled), {r.column for r in self.iface.rail_inputs}))
+            ground.append(half_modal_map(ground_solver(self.model, h, plan.read_outputs, plan.delay, self.compiled,
+                                                       plan.kernel_outputs),
+                                         {r.column for r in self.iface.rail_inputs}))
             self.inputs.prepare()
 
         with codegen.meanwhile(start_others):
