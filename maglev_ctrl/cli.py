@@ -250,10 +250,10 @@ def _config(args):
     return load_config(getattr(args, "scenario", None), args.params, args.set)
 
 
-def _prepare(cfg, channels=()):
+def _prepare(cfg, channels=(), stream_to=None):
     from .simulation.prerun import prepare
 
-    return prepare(cfg, channels)
+    return prepare(cfg, channels, stream_to)
 
 
 # --------------------------------------------------------------------------- stability
@@ -356,8 +356,11 @@ def cmd_simulate(args) -> int:
     from .simulation.output import check_output_dir, summary_document, write_result
 
     cfg = _config(args)
-    folder = check_output_dir(args.out) if args.out else None
-    sim = _prepare(cfg)
+    if args.stream and not args.out:
+        raise ParameterError("--stream: no --out DIR given; expected --out DIR, the folder the histories are "
+                             "streamed to")
+    folder = check_output_dir(args.out) if args.out and not args.stream else None
+    sim = _prepare(cfg, stream_to=args.out if args.stream else None)  # a streamed folder: checked there
     bar = _Progress(_progress_enabled(args), "simulate")
     try:
         res = sim.run(on_progress=bar.fraction)
@@ -369,7 +372,9 @@ def cmd_simulate(args) -> int:
     rc = EXIT_INTERRUPTED if not res.complete else (EXIT_OK if res.summary.get("physically_valid", True)
                                                     else EXIT_INVALID)
     files, write_error = {}, None
-    if folder is not None and len(res.time) == 0:  # interrupted before the first step: nothing finished
+    if res.source is not None:  # streamed: the histories are on disk; summary (with the inputs) and figure
+        files, write_error = _write_streamed(args, res, cfg)
+    elif folder is not None and len(res.time) == 0:  # interrupted before the first step: nothing finished
         _note(args, f"{folder.path}: interrupted before the first time step; no files written")
     elif folder is not None:
         bar = _Progress(_progress_enabled(args), "writing files")
@@ -395,6 +400,21 @@ def cmd_simulate(args) -> int:
         print(f"maglev-ctrl: error: {write_error}", file=sys.stderr)
         return EXIT_INPUT
     return rc
+
+
+def _write_streamed(args, res, cfg) -> tuple[dict, str | None]:
+    """The files a streamed run's folder gets beside its histories (``summary.json`` with the
+    input hashes, the figure); ``(files, error)``."""
+    from .simulation.output import write_streamed
+
+    bar = _Progress(_progress_enabled(args), "writing files")
+    with _sigint_deferred():
+        try:
+            return write_streamed(res, config=cfg, on_progress=lambda f, name: bar.fraction(f, name))["files"], None
+        except OSError as exc:
+            return {}, f"{res.source}: writing the summary and figure failed ({exc}); the histories are on disk"
+        finally:
+            bar.close()
 
 
 # --------------------------------------------------------------------------- resonance
@@ -600,6 +620,10 @@ def _parser_simulate(sub) -> None:
     sp.add_argument("--out", metavar="DIR", help="write result.npz, result.csv, summary.json and "
                                                  "time_histories.png to DIR (checked before the run)")
     sp.add_argument("--no-csv", action="store_true", help="with --out: skip the CSV file (large for long runs)")
+    sp.add_argument("--stream", action="store_true",
+                    help="with --out: write the stored histories to DIR as the run advances (one .npy file per "
+                         "vehicle and girder group, an index, summary.json, the figure; no result.csv or "
+                         "result.npz); memory then holds no histories. Read back with SimulationResult.open(DIR)")
     sp.add_argument("--progress", action="store_true", help="show progress on stderr even when it is not a terminal")
     sp.set_defaults(func=cmd_simulate)
 

@@ -17,14 +17,16 @@ import numpy as np
 from .. import __version__
 from ..analysis.code_checks import check_summary
 from .design_checks import design_checks
+from .history_store import BATCH, MemoryStore
 from .magnet_summary import MagnetTracker
+from .output import StreamFolder
 from .results import SimulationResult
 
 if TYPE_CHECKING:  # pragma: no cover
     from .girder_output import GirderOutputs
     from .plan import RunPlan
 
-__all__ = ["Recorder", "Extremes", "summarize", "assemble_result"]
+__all__ = ["Recorder", "Extremes", "summarize", "assemble_result", "BATCH"]
 
 
 class Extremes:
@@ -62,7 +64,6 @@ class Extremes:
             yield name, [self.hi[r], self.lo[r], self.t_hi[r], self.t_lo[r]]
 
 
-BATCH = 1024  # steps of a stream gathered before its extremes, magnet summaries and girder channels are computed
 
 
 class _Batch:
@@ -104,18 +105,24 @@ class Recorder:
     the order the blocks were first fed.  The chunks of a vehicle and of the girder are
     processed in batches of :data:`BATCH` consecutive steps (every value is a function of
     its own step, so the batches do not change them); reading :attr:`vehicle`,
-    :attr:`girder` or :attr:`stats` processes what is waiting."""
+    :attr:`girder` or :attr:`stats` processes what is waiting.
+
+    The histories are kept by a store (:mod:`.history_store`): in memory, or, when the
+    plan streams (``plan.stream_to``), in files of that folder
+    (:class:`~.output.StreamFolder`); :meth:`close` ends the writing."""
 
     def __init__(self, plan: "RunPlan", girder_maps: dict[str, tuple[str, np.ndarray]]):
         self.plan = plan
         self.h, self.every = plan.sc.dt_s, plan.sc.record_every
         n_keep = (plan.n_steps + self.every - 1) // self.every
-        self._vehicle = np.zeros((plan.sc.n_vehicles, len(plan.record), n_keep))
+        self.store = MemoryStore() if plan.stream_to is None else StreamFolder(plan.stream_to)
+        self._vblocks = [self.store.block(f"vehicle{i + 1}", [f"vehicle{i + 1}.{n}" for n in plan.record], n_keep)
+                         for i in range(plan.sc.n_vehicles)]
         self.maps = girder_maps
         self._groups = self._girder_groups(n_keep)
-        # each girder channel's history is a row of its group's block (channel order kept)
-        rows = {name: block[r] for *_, names, block in self._groups for r, name in enumerate(names)}
-        self._girder = {name: rows[name] for name in girder_maps}
+        self._girder: dict[str, np.ndarray] | None = None
+        if not self.store.streamed:
+            self._girder = self._girder_rows()
         self._vehicle_ext = [Extremes([f"vehicle{i + 1}.{name}" for name in plan.record], self.h)
                              for i in range(plan.sc.n_vehicles)]
         self._girder_ext = Extremes(list(girder_maps), self.h)
@@ -127,22 +134,42 @@ class Recorder:
         self._girder_batch = _Batch(self._girder_steps)
         self.magnets = MagnetTracker(plan)  # validity figure, saturation, contact events
 
+        self.store.start()
+
     def finish(self) -> None:
         """Process every chunk still waiting in a batch."""
         for b in self._batches:
             b.flush()
         self._girder_batch.flush()
 
+    def close(self, n_kept: int, complete: bool) -> None:
+        """Process what is waiting and end the store's writing (the first ``n_kept`` samples
+        are the run's); the histories are then read from the store."""
+        self.finish()
+        self.store.close(n_kept, complete)
+
+    def vehicle_block(self, i: int) -> np.ndarray:
+        """Stored histories of vehicle i (``plan.record`` x kept steps)."""
+        self.finish()
+        return self.store.read(self._vblocks[i])
+
     @property
     def vehicle(self) -> np.ndarray:
         """Stored vehicle histories (vehicles x ``plan.record`` x kept steps)."""
-        self.finish()
-        return self._vehicle
+        return np.stack([self.vehicle_block(i) for i in range(len(self._vblocks))])
+
+    def _girder_rows(self) -> dict[str, np.ndarray]:
+        """Each girder channel's history: a row of its group's block (channel order kept)."""
+        rows = {name: block[r] for *_, names, handle in self._groups
+                for block in [self.store.read(handle)] for r, name in enumerate(names)}
+        return {name: rows[name] for name in self.maps}
 
     @property
     def girder(self) -> dict[str, np.ndarray]:
         """Stored history of every girder channel (kept steps)."""
         self.finish()
+        if self._girder is None:
+            self._girder = self._girder_rows()
         return self._girder
 
     def _fed(self, block: Extremes) -> Extremes:
@@ -192,20 +219,21 @@ class Recorder:
             return
         self._vehicle_ext[i].update(Y, n0)
         loc, idx = self._keep(n0, n0 + Y.shape[1])
-        self._vehicle[i][:, idx] = Y[:, loc]
+        self.store.put(self._vblocks[i], idx, Y[:, loc])
 
     def _girder_groups(self, n_keep: int) -> list[tuple[str, np.ndarray, np.ndarray, list[str], np.ndarray]]:
         """The girder channels grouped by source and by the modes their rows read (the modes
         where the row is not zero: one family of one unit, typically):
-        ``(source, mode indices, rows on those modes, names, stored histories)``."""
+        ``(source, mode indices, rows on those modes, names, stored histories)`` (the
+        histories: a block of the store)."""
         groups: dict[tuple, list[str]] = {}
         for name, (src, row) in self.maps.items():
             groups.setdefault((src, tuple(np.flatnonzero(row))), []).append(name)
         out = []
-        for (src, modes), names in groups.items():
+        for k, ((src, modes), names) in enumerate(groups.items()):
             idx = np.array(modes, dtype=int)
             rows = np.array([self.maps[n][1][idx] for n in names]).reshape(len(names), len(idx))
-            out.append((src, idx, rows, names, np.zeros((len(names), n_keep))))
+            out.append((src, idx, rows, names, self.store.block(f"girder{k + 1}", names, n_keep)))
         return out
 
     def store_girder(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
@@ -226,7 +254,7 @@ class Recorder:
             for j, m in enumerate(modes):
                 vals += rows[:, j:j + 1] * X[m]
             self._girder_ext.update(vals, n0, at)
-            block[:, idx] = vals[:, loc]
+            self.store.put(block, idx, vals[:, loc])
 
     def girder_at_rest(self, n0: int, n: int) -> None:
         """The girder channels are zero at steps n0 .. n0 + n - 1 (modes at rest): the stored
@@ -323,15 +351,16 @@ def assemble_result(plan: "RunPlan", rec: Recorder, girder: "GirderOutputs", n_d
     """The result of the first ``n_done`` steps: stored histories, the quasi-static
     reference, summaries (``complete=False`` marks an interrupted run)."""
     sc, h, every = plan.sc, plan.sc.dt_s, plan.sc.record_every
-    rec.finish()  # every stored chunk processed (histories, extremes, magnet summaries)
     n_kept = (n_done + every - 1) // every
+    rec.close(n_kept, complete)  # every stored chunk processed (histories, extremes, magnet summaries)
     time = np.arange(n_kept) * every * h
     channels = {f"vehicle{i + 1}.position": plan.X0[i] + plan.x_first_sensor + sc.speed * time
                 for i in range(sc.n_vehicles)}
-    vehicle, girder_rows = rec.vehicle, rec.girder
+    girder_rows = rec.girder
     for i in range(sc.n_vehicles):
+        vehicle = rec.vehicle_block(i)
         for r, name in enumerate(plan.record):
-            channels[f"vehicle{i + 1}.{name}"] = vehicle[i, r, :n_kept]
+            channels[f"vehicle{i + 1}.{name}"] = vehicle[r, :n_kept]
     for name in rec.maps:
         channels[name] = girder_rows[name][:n_kept]
     for name, v in girder.static(np.arange(n_done) * h, plan.timeline, plan.model.interface).items():
@@ -342,5 +371,5 @@ def assemble_result(plan: "RunPlan", rec: Recorder, girder: "GirderOutputs", n_d
     checks, check_messages = design_checks(plan, girder, time, channels, summary)
     summary.update(check_summary(checks))
     messages += check_messages
-    return SimulationResult(time, channels, summary, sc.to_dict(), plan.p.to_dict(), __version__, complete,
-                            messages, timing)
+    return rec.store.finish(SimulationResult(time, channels, summary, sc.to_dict(), plan.p.to_dict(), __version__,
+                                             complete, messages, timing))

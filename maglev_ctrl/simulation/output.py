@@ -9,6 +9,12 @@
   ``summary.json`` and ``time_histories.png`` (complete runs), each atomically, and last
   the manifest ``maglev_ctrl-manifest.json`` listing what it wrote.
 * :func:`summary_document` is the schema of ``summary.json`` (and of ``simulate --json``).
+* :class:`StreamFolder` is the history store of a streamed run (``Simulation(...,
+  stream_to=folder)``, ``simulate --out DIR --stream``): the histories go to ``.npy`` files
+  as the run advances (:mod:`.history_store`) and the folder ends as a complete result
+  (index, small archive, ``summary.json``) that :meth:`SimulationResult.open
+  <maglev_ctrl.simulation.results.SimulationResult.open>` reads back;
+  :func:`write_streamed` adds what the command line writes beside it.
 """
 
 from __future__ import annotations
@@ -21,13 +27,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from .. import __version__
 from ..config.params import ParameterError
 from .atomic import atomic_write
 from .channels import SUMMARIES, summary_unit, unavailable_summaries
+from .history_store import DiskStore, INDEX, stream_files
 from .results import SimulationResult, jsonable
 
 __all__ = ["OutputError", "MANIFEST", "SUMMARY_SCHEMA", "OutputFolder", "check_output_dir", "check_output_file",
-           "summary_document", "write_result", "write_figures", "write_json", "read_manifest", "RESULT_FILES"]
+           "summary_document", "write_result", "write_figures", "write_json", "read_manifest", "RESULT_FILES",
+           "StreamFolder", "write_streamed", "manifest_state"]
 
 MANIFEST = "maglev_ctrl-manifest.json"
 SUMMARY_SCHEMA = "maglev_ctrl.summary/1"
@@ -218,3 +227,66 @@ def _write_figure(res: SimulationResult, target: Path) -> None:
 def manifest_state(path: str | Path) -> Mapping[str, Any] | None:
     f = Path(path) / MANIFEST
     return json.loads(f.read_text()) if f.is_file() else None
+
+
+class StreamFolder(DiskStore):
+    """The history store of a streamed run in a checked output folder.
+
+    Made when the run starts: the folder is checked again (:func:`check_output_dir`: empty,
+    or holding only this toolbox's earlier files); :meth:`start` removes the earlier run's
+    files (a folder never mixes two runs), writes the manifest listing every file the run
+    will write with the state ``running`` and creates the block files under temporary
+    names.  :meth:`finish` (after the block files were renamed into place) writes the small
+    archive and the index, ``summary.json`` and last the manifest with the state
+    ``complete`` or ``interrupted``, the samples the files hold and the time they cover."""
+
+    def __init__(self, path: str | Path):
+        self._checked = check_output_dir(path)
+        super().__init__(self._checked.path)
+
+    def start(self) -> None:
+        _remove_earlier(self._checked, set())
+        write_json(self.folder / MANIFEST, {"files": stream_files(self.files) + ["summary.json"],
+                                            "state": "running", "streamed": True, "version": __version__})
+        super().start()
+
+    def finish(self, res: SimulationResult) -> SimulationResult:
+        meta = {"version": res.version, "complete": res.complete, "summary": res.summary, "scenario": res.scenario,
+                "params": res.params, "messages": res.messages}
+        files = self.write_index(res.time, res.channels, meta, res.timing) + ["summary.json"]
+        write_json(self.folder / "summary.json", summary_document(res))
+        res.source = self.folder
+        write_json(self.folder / MANIFEST, _stream_manifest(res, files))
+        return res
+
+
+def _stream_manifest(res: SimulationResult, files: list[str]) -> dict[str, Any]:
+    every = int(res.scenario.get("record_every", 1))
+    return {"files": files, "state": "complete" if res.complete else "interrupted", "streamed": True,
+            "version": res.version, "n_samples": int(len(res.time)),
+            "simulated_time_s": len(res.time) * every * float(res.scenario.get("dt_s", 0.0))}
+
+
+def write_streamed(res: SimulationResult, config: Any = None, figure: bool = True,
+                   on_progress: Callable[[float, str], None] | None = None) -> dict[str, Any]:
+    """Beside a streamed result's own files (``res.source``): ``summary.json`` again with
+    the input files' hashes of ``config``, and ``time_histories.png`` (complete runs; drawn
+    from the memory maps), each atomically, then the manifest; the same answer as
+    :func:`write_result`.  No ``result.csv`` or ``result.npz``: either would pull every
+    history into memory."""
+    d = Path(res.source)
+    doc = dict(manifest_state(d) or {})
+    files = list(doc.get("files", []))
+    plan = ["summary.json"] + (["time_histories.png"] if figure and res.complete and len(res.time) > 1 else [])
+    doc.update(files=files + [f for f in plan if f not in files])
+    write_json(d / MANIFEST, doc)  # first: a file being written is already the folder's own
+    out = {"histories": str(d / INDEX)}
+    for k, name in enumerate(plan):
+        if name == "summary.json":
+            write_json(d / name, summary_document(res, config))
+        else:
+            _write_figure(res, d / name)
+        out[RESULT_FILES[name]] = str(d / name)
+        if on_progress:
+            on_progress((k + 1) / len(plan), name)
+    return {"files": out, "removed": []}

@@ -12,7 +12,9 @@ from __future__ import annotations
 import functools
 import math
 import os
+import shutil
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -23,6 +25,7 @@ from ..guideway.girder import GirderProperties
 from ..guideway.layout import Ground, Layout, Span
 from ..guideway.modal import FAMILIES, ModalModel
 from ..vehicle.model import SIMPLE_KINDS, VehicleModel, build_vehicle
+from .history_store import BATCH
 from .kernel import DelayLine, delay_capacity
 from .timeline import Timeline
 
@@ -30,7 +33,7 @@ __all__ = ["SimulationError", "RunPlan", "check_run", "build_layout", "record_na
            "kernel_output_names",
            "rk4_step_limit", "plan_vehicle", "plan_delay",
            "parked_positions", "initial_mode_index",
-           "memory_estimate", "MEMORY_FRACTION", "FAMILIES_2D", "reference_offset"]
+           "memory_estimate", "history_bytes", "MEMORY_FRACTION", "FAMILIES_2D", "reference_offset"]
 
 MEMORY_FRACTION = 0.5  # a run may use at most this fraction of the physical memory
 FAMILIES_2D = ("vertical", "coupled")  # mode families the 2D (left/right symmetric) vehicle excites
@@ -147,6 +150,7 @@ class RunPlan:
     memory_bytes: int
     tracked: tuple = ()  # outputs the kernel also returns for the magnet summaries (not stored)
     delay: DelayLine | None = None  # the loop delay line (controller.loop_delay_s > 0)
+    stream_to: Path | None = None  # the folder the stored histories are written to as the run advances
 
     @property
     def read_outputs(self) -> tuple:
@@ -235,13 +239,16 @@ def _check_step(sc: Scenario, ev: np.ndarray, modes: ModalModel | None) -> float
 
 
 def check_run(scenario: Scenario | None = None, params: Params | None = None,
-              layout: Layout | None = None) -> RunPlan:
+              layout: Layout | None = None, stream_to: str | Path | None = None) -> RunPlan:
     """Every pre-run check of a simulation, without building the coupled model or compiling
     anything: a stable vehicle, no overlapping vehicles, a valid layout, a stable RK4 step,
     known output channels, a non-empty track and arrays that fit in memory
     (:func:`memory_estimate`).  Returns the :class:`RunPlan`; raises
     :class:`SimulationError` or :class:`~maglev_ctrl.config.params.ParameterError`.
-    ``layout`` replaces the scenario's guideway (any mode providers, e.g. FE-built spans)."""
+    ``layout`` replaces the scenario's guideway (any mode providers, e.g. FE-built spans).
+    ``stream_to``: the run writes its stored histories to this folder as it advances
+    (checked here: :func:`~.output.check_output_dir`); memory then holds only the work
+    arrays, and the folder's file system must have room for the histories."""
     sc = scenario or default_scenario()
     p = params or default_params()
     model = plan_vehicle(sc, p)
@@ -271,8 +278,13 @@ def check_run(scenario: Scenario | None = None, params: Params | None = None,
     n_steps = int(math.ceil(t_end / sc.dt_s - 1e-9))
     plan = RunPlan(sc, p, model, layout, modes, record, X0, x_first, length, t_end, n_steps, dt_limit,
                    Timeline.empty(n_steps, sc.n_vehicles), 0, tracked_names(model, record), delay)
+    if stream_to is not None:
+        from .output import check_output_dir
+
+        plan.stream_to = check_output_dir(stream_to).path
     plan.memory_bytes = memory_estimate(plan)
     _check_memory(plan)
+    _check_disk(plan)
     plan.timeline = Timeline.of(layout, plan.iface, X0, sc.speed, sc.dt_s, n_steps)
     return plan
 
@@ -367,22 +379,51 @@ def _check_gap_offset(sc: Scenario, p: Params, model: VehicleModel) -> None:
 # ---- end parked runs
 
 
-def memory_estimate(plan: RunPlan) -> int:
-    """Bytes a run needs: the stored histories (channels x kept samples x 8 bytes) plus the
-    work arrays over the whole time line (time axes and the quasi-static reference: one
-    array per step for every vertical mode and static channel; the CVODES path also keeps
-    every state at every step)."""
-    sc, n = plan.sc, plan.n_steps
-    n_keep = (n + sc.record_every - 1) // sc.record_every
+def _history_channels(plan: RunPlan) -> int:
+    """Channels of the stored histories (an upper bound for the girder: every quantity
+    of every recorded point, the quasi-static ones included)."""
+    sc = plan.sc
     n_spans = plan.layout.n_spans if plan.layout else 0
     per_point = 3 + (4 if plan.model.kind == "3d" else 0) + 2  # girder channels per recorded point
     n_girder = n_spans * len(sc.girder_points) * per_point if plan.modes is not None else 0
-    n_channels = sc.n_vehicles * (len(plan.record) + 1) + n_girder
+    return sc.n_vehicles * (len(plan.record) + 1) + n_girder
+
+
+def history_bytes(plan: RunPlan) -> int:
+    """Bytes of the stored histories (channels x kept samples x 8 bytes): in memory, or on
+    disk for a streamed run."""
+    sc = plan.sc
+    n_keep = (plan.n_steps + sc.record_every - 1) // sc.record_every
+    return BYTES * _history_channels(plan) * n_keep
+
+
+def memory_estimate(plan: RunPlan) -> int:
+    """Bytes a run needs: the stored histories (:func:`history_bytes`; a streamed run
+    holds only the batches waiting to be written, up to twice :data:`BATCH` steps
+    of every channel) plus the work arrays over the whole time line (time axes and the
+    quasi-static reference: one array per step for every vertical mode and static channel;
+    the CVODES path also keeps every state at every step)."""
+    sc, n = plan.sc, plan.n_steps
+    n_spans = plan.layout.n_spans if plan.layout else 0
     work_rows = 3 + (plan.n_modes + 2 * n_spans * len(sc.girder_points) if plan.modes is not None else 0)
     if sc.integrator == "cvodes":
         work_rows += plan.model.n_states * sc.n_vehicles + 2 * plan.n_modes + \
             sc.n_vehicles * (plan.model.n_inputs + len(plan.record))
-    return int(BYTES * (n_channels * n_keep + work_rows * n))
+    stored = history_bytes(plan) if plan.stream_to is None else \
+        BYTES * _history_channels(plan) * min(n, 2 * BATCH)
+    return int(stored + BYTES * work_rows * n)
+
+
+def _check_disk(plan: RunPlan) -> None:
+    """A streamed run's histories must fit on its folder's file system."""
+    if plan.stream_to is None:
+        return
+    need, free = history_bytes(plan), shutil.disk_usage(plan.stream_to).free
+    if need > free:
+        raise SimulationError(
+            f"{plan.stream_to}: the run streams about {need / 2 ** 30:.3g} GiB of histories there, more than the "
+            f"{free / 2 ** 30:.3g} GiB free on its file system; expected a folder with room for them, or fewer "
+            f"samples: raise 'scenario.output.record_every' (now {plan.sc.record_every}) or record fewer channels")
 
 
 def _physical_memory() -> int | None:
@@ -397,10 +438,13 @@ def _check_memory(plan: RunPlan) -> None:
     if total is None or plan.memory_bytes <= MEMORY_FRACTION * total:
         return
     sc = plan.sc
+    stream = "" if plan.stream_to is not None else \
+        "stream the histories to disk ('Simulation(..., stream_to=folder)', 'simulate --out DIR --stream'), "
     raise SimulationError(
         f"{sc.source}: the run needs about {plan.memory_bytes / 2 ** 30:.3g} GiB ({plan.n_steps} steps of "
         f"{sc.dt_s:g} s over {plan.t_end:.4g} s, {sc.n_vehicles} vehicle(s)), more than "
-        f"{MEMORY_FRACTION:.0%} of this machine's {total / 2 ** 30:.3g} GiB; expected a smaller run: raise "
+        f"{MEMORY_FRACTION:.0%} of this machine's {total / 2 ** 30:.3g} GiB; expected a smaller run: "
+        f"{stream}raise "
         f"'scenario.output.record_every' (now {sc.record_every}), record fewer channels "
         f"('scenario.output.vehicle_channels', 'scenario.output.girder_points'), a larger 'scenario.dt_s', a higher "
         f"speed, fewer vehicles or a shorter layout")

@@ -70,13 +70,14 @@ def check_profile_range(sim) -> None:
                              f"{hi:.6g}] m; expected a profile covering that range (or a shorter layout)")
 
 
-def prepare(config, channels: Iterable[str] = ()):
+def prepare(config, channels: Iterable[str] = (), stream_to=None):
     """Every pre-run check of a configuration (the run plan's checks, the profile range,
-    the requested channels); returns the prepared simulation, which is the one that then
-    runs (nothing is compiled here: compilation happens in ``run``)."""
+    the requested channels; with ``stream_to`` the folder the histories will be streamed
+    to); returns the prepared simulation, which is the one that then runs (nothing is
+    compiled here: compilation happens in ``run``)."""
     from .simulate import Simulation
 
-    sim = Simulation(config.scenario, config.params)
+    sim = Simulation(config.scenario, config.params, stream_to=stream_to)
     check_profile_range(sim)
     check_channels(sim, channels)
     return sim

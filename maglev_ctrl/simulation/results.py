@@ -13,8 +13,9 @@ import numpy as np
 
 from .atomic import atomic_write
 from .channels import unit_of
+from .history_store import HistoryError, open_histories
 
-__all__ = ["SimulationResult", "unit_of", "jsonable"]
+__all__ = ["SimulationResult", "unit_of", "jsonable", "HistoryError"]
 
 
 def jsonable(v: Any) -> Any:
@@ -44,6 +45,11 @@ class SimulationResult:
     the span) and quantity ``deflection``, ``acceleration``, ``bending_moment``,
     ``static_deflection``, ``static_bending_moment`` and, in 3D, ``lateral``,
     ``lateral_acceleration``, ``twist``, ``twist_acceleration``.
+
+    A streamed run (``Simulation(..., stream_to=folder)``) returns a result whose stored
+    channels are read-only memory maps of the folder's files (:attr:`source`); everything
+    else (names, summaries, metadata, plots, export) is the same.  :meth:`open` reads such a
+    folder again later.
     """
 
     time: np.ndarray
@@ -55,6 +61,17 @@ class SimulationResult:
     complete: bool = True
     messages: list[str] = field(default_factory=list)
     timing: dict[str, float] = field(default_factory=dict)
+    source: Path | None = None  # the folder a streamed result reads its channels from
+
+    @classmethod
+    def open(cls, folder: str | Path) -> "SimulationResult":
+        """The result in a folder a streamed run wrote (finished or interrupted): every
+        stored channel a read-only memory map of its file, checked first against the
+        folder's index (a missing, truncated or foreign file raises
+        :class:`~.history_store.HistoryError` naming it)."""
+        time, channels, meta = open_histories(folder)
+        return cls(time, channels, meta["summary"], meta["scenario"], meta["params"], meta["version"],
+                   meta["complete"], meta.get("messages", []), meta.get("timing", {}), Path(folder))
 
     @property
     def units(self) -> dict[str, str]:

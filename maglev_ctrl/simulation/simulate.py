@@ -84,16 +84,19 @@ class Simulation:
     ``evaluate(channel, x, order)``); ``layout`` replaces the scenario's guideway (a
     :class:`~maglev_ctrl.guideway.layout.Layout` of any mode providers); ``compiled`` forces
     (True) or avoids (False) the compiled kernel.  The library prints nothing: progress goes
-    to the ``on_progress`` callback of :meth:`run` (the command line draws it)."""
+    to the ``on_progress`` callback of :meth:`run` (the command line draws it).
+    ``stream_to`` (a folder, checked here) writes the stored histories there as the run
+    advances: the result reads them back as memory maps and the folder holds the whole
+    result (:meth:`SimulationResult.open <.results.SimulationResult.open>`)."""
 
     def __init__(self, scenario: Scenario | None = None, params: Params | None = None,
                  profile=None, compiled: bool | None = None,
-                 layout: Layout | None = None):
+                 layout: Layout | None = None, stream_to=None):
         with single_blas_thread():
-            self._prepare(scenario, params, profile, compiled, layout)
+            self._prepare(scenario, params, profile, compiled, layout, stream_to)
 
-    def _prepare(self, scenario, params, profile, compiled, layout) -> None:
-        self.plan: RunPlan = check_run(scenario, params, layout)
+    def _prepare(self, scenario, params, profile, compiled, layout, stream_to=None) -> None:
+        self.plan: RunPlan = check_run(scenario, params, layout, stream_to)
         self.sc, self.p, self.model = self.plan.sc, self.plan.p, self.plan.model
         self.compiled = compiled
         self.layout, self.modes = self.plan.layout, self.plan.modes
