@@ -381,11 +381,16 @@ def _check_gap_offset(sc: Scenario, p: Params, model: VehicleModel) -> None:
 
 def _history_channels(plan: RunPlan) -> int:
     """Channels of the stored histories (an upper bound for the girder: every quantity
-    of every recorded point, the quasi-static ones included)."""
+    of every recorded point, the quasi-static ones included, and the design-code check
+    points: per span between bearings its middle's deflection, acceleration and static
+    deflection and four twist points)."""
     sc = plan.sc
     n_spans = plan.layout.n_spans if plan.layout else 0
     per_point = 3 + (4 if plan.model.kind == "3d" else 0) + 2  # girder channels per recorded point
-    n_girder = n_spans * len(sc.girder_points) * per_point if plan.modes is not None else 0
+    n_girder = 0
+    if plan.modes is not None:
+        n_bearing_spans = sum(len(lengths) for lengths in plan.layout.unit_span_lengths)
+        n_girder = n_spans * len(sc.girder_points) * per_point + n_bearing_spans * (3 + 4)
     return sc.n_vehicles * (len(plan.record) + 1) + n_girder
 
 

@@ -164,8 +164,8 @@ class FixedStepLoop:
             Q, _, QDD = modes.free_vibration(self.q, self.qd, tau)
             self.rec.store_girder(self.n_girder, Q, QDD)
             self.q, self.qd, _ = modes.free_vibration(self.q, self.qd, len(tau) * h)
-        self.progress(n1 - self.n_girder)
-        self.n_girder = n1
+        done, self.n_girder = n1 - self.n_girder, n1  # first: a progress callback may raise KeyboardInterrupt
+        self.progress(done)
 
     @staticmethod
     def _chunk_times(ts, hs, j, k):
@@ -277,5 +277,5 @@ class FixedStepLoop:
         n_next = seg.n1 if j >= len(ts) else int(round(ts[j] / h)) + (0 if on_grid[j] else 1)
         for i in act:
             self.done_v[i] = n_next
-        self.progress((n_next - self.n_girder) * (1 + len(act)))
-        self.n_girder = n_next
+        done, self.n_girder = n_next - self.n_girder, n_next  # first: a progress callback may raise KeyboardInterrupt
+        self.progress(done * (1 + len(act)))
