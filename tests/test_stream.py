@@ -270,3 +270,33 @@ def test_streamed_run_refused_when_the_disk_cannot_hold_the_histories(tmp_path, 
 def test_memory_error_suggests_streaming():
     with pytest.raises(SimulationError, match=r"needs about .*stream the histories to disk.*record_every"):
         check_run(load_scenario(overrides={"scenario.dt_s": 1e-8}))
+
+
+@pytest.mark.cvodes
+def test_streamed_cvodes_run_equals_the_in_memory_one(tmp_path, short):
+    """The CVODES reference path records through the same store."""
+    sc = short.scenario(integrator="cvodes", model="2d")
+    ref = Simulation(sc).run()
+    got = Simulation(sc, stream_to=tmp_path).run()
+    assert isinstance(got["vehicle1.bogie1.sensor1.gap"], np.memmap)
+    _assert_same_result(ref, got)
+    _assert_same_result(ref, SimulationResult.open(tmp_path))
+
+
+def test_a_failed_run_leaves_no_result_and_the_next_run_clears_its_files(tmp_path, short):
+    """A run that fails (here its progress callback raises an error) leaves temporary files
+    and the manifest state ``running``: the folder does not open as a result, and the next
+    run into it removes them."""
+    def fail(fraction: float) -> None:
+        if fraction > 0.3:
+            raise RuntimeError("disk gone")
+
+    with pytest.raises(RuntimeError):
+        Simulation(short.scenario(), stream_to=tmp_path).run(on_progress=fail)
+    assert manifest_state(tmp_path)["state"] == "running"
+    assert any(p.name.endswith(".part") for p in tmp_path.iterdir())
+    with pytest.raises(HistoryError, match=INDEX):
+        SimulationResult.open(tmp_path)
+    res = Simulation(short.scenario(), stream_to=tmp_path).run()
+    assert res.complete and not any(p.name.endswith(".part") for p in tmp_path.iterdir())
+    assert manifest_state(tmp_path)["state"] == "complete"

@@ -2,7 +2,8 @@
 
 The :class:`~.assemble.Recorder` keeps its histories in *blocks* (a vehicle's recorded
 outputs, a group of girder channels: channels x kept samples) and talks to one of two
-stores through the same four calls (``block``, ``put``, ``close``, ``read``):
+stores through the same calls (``block`` to declare one, ``start``, ``put`` samples,
+``close``, ``read`` a block, ``finish`` the result):
 
 * :class:`MemoryStore`: one zero array per block (the default; what a run always did);
 * :class:`DiskStore`: one ``.npy`` file per block, preallocated with its header
@@ -10,7 +11,9 @@ stores through the same four calls (``block``, ``put``, ``close``, ``read``):
   ``os.pwrite``, one contiguous segment per channel, so the written data sits in the
   operating system's file cache and not in the process (a writable memory map would count
   its dirty pages in the process's resident memory).  ``close`` syncs the files and renames
-  them into place; ``read`` maps them read-only (``np.load(..., mmap_mode="r")``).
+  them into place; ``read`` maps them read-only (``np.load(..., mmap_mode="r")``).  A
+  run that fails leaves its temporary files, which the next run into the folder removes
+  (:func:`~.output.check_output_dir`).
 
 A streamed folder also holds the *index* :data:`INDEX` (every channel in the result's
 order: its file and row, or the small archive :data:`META` for the channels computed at
@@ -109,6 +112,15 @@ class _FileBlock:
         _pwrite_all(self.fd, memoryview(self.head), 0)
         os.ftruncate(self.fd, self.nbytes)
 
+    def close_fd(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+    def __del__(self):  # a run that failed: its descriptor is not left open
+        with contextlib.suppress(OSError):
+            self.close_fd()
+
     def put(self, idx: slice, values: np.ndarray) -> None:
         if values.shape[1] == 0:
             return
@@ -164,21 +176,9 @@ class DiskStore(MemoryStore):
             return
         for b in self.blocks:
             os.fsync(b.fd)
-            os.close(b.fd)
+            b.close_fd()
             os.chmod(b.tmp, 0o666 & ~_umask())
             os.replace(b.tmp, self.folder / b.file)
-        self._closed = True
-
-    def abandon(self) -> None:
-        """Close and remove the temporary files (a run that failed)."""
-        if self._closed:
-            return
-        for b in self.blocks:
-            with contextlib.suppress(OSError):
-                if b.fd >= 0:
-                    os.close(b.fd)
-            with contextlib.suppress(OSError):
-                os.unlink(b.tmp)
         self._closed = True
 
     def read(self, block) -> np.ndarray:
