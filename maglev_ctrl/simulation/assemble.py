@@ -133,8 +133,7 @@ class Recorder:
         self._batches = [_Batch(lambda n0, Y, i=i: self._vehicle_steps(i, n0, Y)) for i in range(plan.sc.n_vehicles)]
         self._girder_batch = _Batch(self._girder_steps)
         self.magnets = MagnetTracker(plan)  # validity figure, saturation, contact events
-
-        self.store.start()
+        self.store.start()  # a streamed run's files are made (every block is declared)
 
     def finish(self) -> None:
         """Process every chunk still waiting in a batch."""

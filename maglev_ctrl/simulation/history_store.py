@@ -42,7 +42,9 @@ INDEX = "history-index.json"
 META = "result-meta.npz"
 INDEX_SCHEMA = "maglev_ctrl.histories/1"
 DTYPE = np.dtype("<f8")
-BATCH = 1024  # steps of a recorded stream gathered before its extremes, magnet summaries, girder channels and stored samples are computed and kept
+# steps of a recorded stream gathered before its extremes, magnet summaries, girder
+# channels and stored samples are computed and kept (or written)
+BATCH = 1024
 
 
 class HistoryError(ValueError):
