@@ -21,7 +21,8 @@ Cases (3D vehicle, the parameter files' values):
   the code in the cache (target <= 1 s);
 * one vehicle over 10 spans at 40 km/h: wall time against simulated time (target
   <= 0.25), cached code;
-* peak RSS of a fresh process running 10 vehicles over 10 spans (target <= 1 GB);
+* peak RSS of a fresh process running 10 vehicles over 10 spans, histories in memory and
+  streamed to disk (target <= 1 GB);
 * the base case with the nonlinear magnet (``scenario.magnet_model``, target <= 2x the
   linear one) and with a 0.2 ms loop delay on every loop (the delay line), each against
   the linear undelayed base case measured with it (:func:`magnet_and_delay`);
@@ -89,12 +90,16 @@ def whole_run(sc, repeat: int, warm_up: bool = True) -> tuple[float, float, obje
     return statistics.median(walls), statistics.median(cpus), res
 
 
-def child(code: str, env: dict | None = None) -> dict:
+def child(code: str, env: dict | None = None, args: list[str] | None = None) -> dict:
     """Run Python ``code`` in a fresh process; it prints one JSON line, which is returned
-    with the child's peak RSS (MB)."""
-    wrapped = code + "\nimport resource, json as _j\nprint(_j.dumps({**OUT, 'rss_mb': " \
-                     "resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))\n"
-    out = subprocess.run([sys.executable, "-c", wrapped], capture_output=True, text=True,
+    with the child's peak RSS (MB): VmHWM of its own address space where /proc has it
+    (Linux keeps ``ru_maxrss`` across exec, so there it would also hold this benchmark's
+    own resident size at the fork), else ``ru_maxrss``."""
+    wrapped = code + "\nimport resource, json as _j\n_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss\n" \
+                     "try:\n    _kb = int(next(l for l in open('/proc/self/status') if l.startswith('VmHWM:')).split()[1])\n" \
+                     "except (OSError, StopIteration):\n    pass\n" \
+                     "print(_j.dumps({**OUT, 'rss_mb': _kb / 1024}))\n"
+    out = subprocess.run([sys.executable, "-c", wrapped, *(args or [])], capture_output=True, text=True,
                          env={**os.environ, **(env or {})}, check=False)
     if out.returncode:
         raise RuntimeError(f"child failed: {out.stderr.strip().splitlines()[-1:]}")
@@ -346,12 +351,14 @@ def long_run(rep: int) -> None:
     T = res.summary["simulated_time_s"]
     row("1 vehicle, 10 spans, 40 km/h, cached: wall / simulated time", t_sp, "s", "<= 0.25", t_sp / T,
         t_sp / T <= 0.25, c_sp, c_sp / T, c_sp / T <= 0.25)
-    code = ("from maglev_ctrl.config.params import models_dir\n"
+    code = ("import sys\n"
+            "from maglev_ctrl.config.params import models_dir\n"
             "from maglev_ctrl.config.scenario import load_scenario\n"
             "from maglev_ctrl.simulation.simulate import Simulation\n"
             "sc = load_scenario(models_dir() / 'train_sec53.toml', overrides={'scenario.speed_kmh': 230.0, "
             "'scenario.layout.n_spans': 10})\n"
-            "r = Simulation(sc).run(); OUT = {'simulated_s': r.summary['simulated_time_s'], "
+            "r = Simulation(sc, stream_to=sys.argv[1] if len(sys.argv) > 1 else None).run()\n"
+            "OUT = {'simulated_s': r.summary['simulated_time_s'], "
             "'result_mb': sum(v.nbytes for v in r.channels.values()) / 2**20}")
     t0 = time.perf_counter()
     rss = child(code)
@@ -359,6 +366,10 @@ def long_run(rep: int) -> None:
     row("10 vehicles, 10 spans: stored channels", rss["result_mb"], "MB")
     row("10 vehicles, 10 spans: peak RSS of the process", rss["rss_mb"], "MB", "<= 1024 MB", None,
         rss["rss_mb"] <= 1024)
+    with tempfile.TemporaryDirectory() as tmp:
+        streamed = child(code, args=[str(Path(tmp) / "run")])
+    row("10 vehicles, 10 spans, histories streamed to disk: peak RSS", streamed["rss_mb"], "MB", "<= 1024 MB",
+        None, streamed["rss_mb"] <= 1024)
 
 
 if __name__ == "__main__":
