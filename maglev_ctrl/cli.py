@@ -51,6 +51,9 @@ class _Progress:
         if enabled:
             from tqdm import tqdm
 
+            # no monitor thread (it only adjusts the refresh of a stalled bar; this one is
+            # fed by callbacks): a sweep forks its workers only from a single-threaded process
+            tqdm.monitor_interval = 0
             self.bar = tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, leave=False, dynamic_ncols=True,
                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining} {postfix}")
 

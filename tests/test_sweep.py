@@ -4,6 +4,7 @@ gives the uninterrupted table, a failing run is recorded and the others complete
 from __future__ import annotations
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -47,7 +48,12 @@ def test_parse_range():
 
 @pytest.mark.slow
 @pytest.mark.parallel
-def test_parallel_equals_serial_and_resume(tmp_path):
+@pytest.mark.parametrize("method", ["fork", "spawn"])
+def test_parallel_equals_serial_and_resume(tmp_path, monkeypatch, method):
+    """Two workers (this process and one forked or spawned) give the table of one process."""
+    if method == "fork" and sys.platform != "linux":
+        pytest.skip("workers are forked on Linux only")
+    monkeypatch.setattr(sweep, "worker_start_method", lambda: method)
     s = spec()
     serial = sweep.run_sweep(s, tmp_path / "a", workers=1)
     parallel = sweep.run_sweep(s, tmp_path / "b", workers=2)
@@ -255,3 +261,20 @@ def test_ctrl_c_on_two_workers_keeps_whole_rows_and_resumes(tmp_path):
     b = sweep.read_table(tmp_path / "through" / "sweep.csv")
     assert len(a) == 9
     assert_same_tables(a, b)
+
+
+def test_workers_are_forked_only_from_a_single_thread():
+    """A fork copies only the calling thread (a lock another thread holds would stay held in
+    the child): with a second thread alive the workers are spawned."""
+    import threading
+
+    alone = threading.active_count() == 1
+    assert sweep.worker_start_method() == ("fork" if alone and sys.platform == "linux" else "spawn")
+    release = threading.Event()
+    other = threading.Thread(target=release.wait)
+    other.start()
+    try:
+        assert sweep.worker_start_method() == "spawn"
+    finally:
+        release.set()
+        other.join()

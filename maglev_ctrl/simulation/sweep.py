@@ -30,6 +30,7 @@ import json
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -47,7 +48,7 @@ from .atomic import append_line, atomic_write
 from .channels import SWEEP_SUMMARY_KEYS, unrecorded_summaries
 
 __all__ = ["SweepSpec", "SweepPlan", "parse_range", "parse_axis", "prepare_sweep", "run_sweep", "read_table",
-           "longest_first", "run_id", "SUMMARY_KEYS"]
+           "longest_first", "run_id", "worker_start_method", "SUMMARY_KEYS"]
 
 SUMMARY_KEYS = SWEEP_SUMMARY_KEYS
 DEFAULT_CHANNELS = ("span1.mid.deflection", "span1.mid.acceleration", "span1.quarter.deflection",
@@ -401,12 +402,37 @@ class _Dispatch:
 _IN_RUN = [False]  # in a spawned worker: True while it runs a run
 
 
+def worker_start_method() -> str:
+    """How :func:`run_sweep` starts its local worker processes: ``"fork"`` on Linux when
+    this process runs a single thread, else ``"spawn"``.
+
+    A forked worker starts warm, as a copy of this process (modules imported, compiled code
+    loaded, models built): measured on the 2-core development machine, the 49-run Sec. 5.3
+    sweep on 2 workers lost 0.1 s to start-up and tail forked against 0.6-0.8 s spawned (a
+    spawned worker imports and loads for about 1.4 s before its first run).  A fork copies
+    only the calling thread, so a lock held by any other thread (a notebook kernel's, a
+    Dask client's, a progress bar's monitor) would stay locked in the child for ever:
+    with other threads running, and on other systems (macOS, Windows), workers are
+    spawned."""
+    import multiprocessing as mp
+
+    if sys.platform.startswith("linux") and threading.active_count() == 1 and "fork" in mp.get_all_start_methods():
+        return "fork"
+    return "spawn"
+
+
 def _worker_start() -> None:
-    """Initializer of a spawned worker.  It was started with SIGINT ignored (so that a
-    Ctrl-C while it imports prints no traceback); now a Ctrl-C interrupts the run it is busy
-    with (the run stops, as in one process, and is no row), and is ignored between runs,
-    where the calling process decides (it hands out no more runs)."""
+    """Initializer of a worker.  It was started with SIGINT ignored (so that a Ctrl-C while
+    it imports prints no traceback); now a Ctrl-C interrupts the run it is busy with (the
+    run stops, as in one process, and is no row), and is ignored between runs, where the
+    calling process decides (it hands out no more runs).  BLAS keeps one thread for the
+    worker's life (a forked worker loaded its BLAS before the thread variables were set)."""
     signal.signal(signal.SIGINT, _worker_sigint)
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - threadpoolctl is a dependency
+        return
+    threadpool_limits(limits=1, user_api="blas")
 
 
 def _worker_sigint(signum, frame) -> None:  # noqa: ARG001
@@ -439,11 +465,11 @@ def _sigint_ignored() -> Iterator[None]:
 
 def _run_local_pool(spec: SweepSpec, todo: Sequence[Mapping[str, Any]], workers: int,
                     record: Callable[[dict], None]) -> None:
-    """The runs on ``workers`` processes: this one and ``workers - 1`` spawned ones.  This
-    process takes runs itself because it is warm (its modules imported, its compiled code
-    loaded), while a spawned process first spends about 1.4 s importing and loading before
-    its first run (0.8 s of imports, 0.6 s of first-run loading on the 2-core development
-    machine)."""
+    """The runs on ``workers`` processes: this one and ``workers - 1`` started ones
+    (:func:`worker_start_method`).  This process takes runs itself because it is warm (its
+    modules imported, its compiled code loaded), while a spawned process first spends about
+    1.4 s importing and loading before its first run (0.8 s of imports, 0.6 s of first-run
+    loading on the 2-core development machine)."""
     import multiprocessing as mp
 
     d = _Dispatch(spec, todo, record)
@@ -454,9 +480,11 @@ def _run_local_pool(spec: SweepSpec, todo: Sequence[Mapping[str, Any]], workers:
     saved = {k: os.environ.get(k) for k in _THREAD_VARS}
     os.environ.update({k: "1" for k in _THREAD_VARS})
     try:
-        with ProcessPoolExecutor(max_workers=n_spawn, mp_context=mp.get_context("spawn"),
+        # the method is chosen before the first submit: a forking pool starts all its
+        # workers then, from this (single) thread, before its own manager thread
+        with ProcessPoolExecutor(max_workers=n_spawn, mp_context=mp.get_context(worker_start_method()),
                                  initializer=_worker_start) as ex:
-            with _sigint_ignored():  # each submit starts one worker process, until there are n_spawn
+            with _sigint_ignored():  # the first submit starts the worker processes
                 first = [ex.submit(_worker_run, spec, r) for r in (d.take() for _ in range(n_spawn)) if r is not None]
             feeder = threading.Thread(target=d.feed, args=(ex, n_spawn, first), name="sweep-feeder", daemon=True)
             feeder.start()
