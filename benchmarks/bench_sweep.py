@@ -9,7 +9,10 @@ workers), and where the parallel efficiency goes, from the runs' own wall times 
 tables: the slowdown of each run when the workers run side by side (the sum of the runs'
 times, parallel against one process: cores, caches and memory shared) and the rest
 (start-up of the worker processes and the tail where a worker has nothing left to do).
-``--json FILE`` writes the figures for the README's table (``bench_simulate.py --readme``)."""
+``--abba`` times the sweeps as parallel, one process, one process, parallel and compares
+the means (on a machine whose speed drifts by several per cent over minutes, the plain
+order's ratio scattered from 1.77x to 2.06x in five runs).  ``--json FILE`` writes the
+figures for the README's table (``bench_simulate.py --readme``)."""
 
 from __future__ import annotations
 
@@ -32,6 +35,9 @@ def main() -> int:
     ap.add_argument("--model", default="3d")
     ap.add_argument("--keep", metavar="DIR", help="keep the parallel sweep's table in DIR")
     ap.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    ap.add_argument("--abba", action="store_true",
+                    help="time the sweeps in the order parallel, one process, one process, parallel and compare "
+                         "the sums (a drift of the machine's speed over the measurement cancels to first order)")
     a = ap.parse_args()
     spec = sweep.SweepSpec(tuple(sweep.parse_range(a.speeds)), str(models_dir() / "train_sec53.toml"),
                            base_overrides=(f'scenario.model="{a.model}"',),
@@ -39,14 +45,16 @@ def main() -> int:
                                      "span1.quarter.acceleration", "vehicle1.cabin.acc_z", "vehicle10.cabin.acc_z"))
     # compile once beforehand so that neither timing includes the C compiler
     sweep.run_one(spec, spec.runs()[-1])
+    times: dict[int, list[float]] = {a.workers: [], 1: []}
+    tables: dict[int, list[list[dict]]] = {a.workers: [], 1: []}
     with tempfile.TemporaryDirectory() as tmp:
-        out_par = Path(a.keep) if a.keep else Path(tmp) / "par"
-        t0 = time.perf_counter()
-        rows_p = sweep.run_sweep(spec, out_par, workers=a.workers)
-        t_par = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        rows_s = sweep.run_sweep(spec, Path(tmp) / "ser", workers=1)
-        t_ser = time.perf_counter() - t0
+        for k, workers in enumerate((a.workers, 1, 1, a.workers) if a.abba else (a.workers, 1)):
+            out = Path(a.keep) if a.keep and k == 0 else Path(tmp) / f"sweep{k}"
+            t0 = time.perf_counter()
+            tables[workers].append(sweep.run_sweep(spec, out, workers=workers))
+            times[workers].append(time.perf_counter() - t0)
+    t_par, t_ser = (sum(times[w]) / len(times[w]) for w in (a.workers, 1))
+    rows_p, rows_s = tables[a.workers][0], tables[1][0]
     # every run keeps BLAS on one thread (simulation.blas) in the workers and in one process
     # alike; compare numbers with a relative tolerance all the same (summation order)
     worst = 0.0
@@ -65,8 +73,12 @@ def main() -> int:
                 worst = max(worst, abs(x - y) / max(abs(x), abs(y)))
     n = len(spec.runs())
     load = os.getloadavg()[0]
-    sum_p, sum_s = (sum(float(r["wall_s"]) for r in rows) for rows in (rows_p, rows_s))
+    sum_p, sum_s = (sum(float(r["wall_s"]) for t in tables[w] for r in t) / len(tables[w]) for w in (a.workers, 1))
     ideal = sum_p / a.workers
+    if a.abba:
+        order = (times[a.workers][0], *times[1], times[a.workers][1])
+        print(f"order parallel, one process, one process, parallel: {', '.join(f'{t:.1f} s' for t in order)}; "
+              f"the means follow")
     print(f"{n} runs ({a.model}, 10 vehicles): {a.workers} workers {t_par:.1f} s, one process {t_ser:.1f} s, "
           f"speed-up {t_ser / t_par:.2f}x (target >= 1.9x); largest relative difference between the tables "
           f"{worst:.2e}; load average {load:.2f} at the end")
@@ -77,7 +89,8 @@ def main() -> int:
         with open(a.json, "w") as fh:
             json.dump({"runs": n, "workers": a.workers, "parallel_s": t_par, "serial_s": t_ser,
                        "speedup": t_ser / t_par, "side_by_side_slowdown": sum_p / sum_s,
-                       "startup_and_tail_s": t_par - ideal, "load_average_end": load}, fh, indent=1)
+                       "startup_and_tail_s": t_par - ideal, "load_average_end": load, "abba": a.abba,
+                       "times_parallel_s": times[a.workers], "times_serial_s": times[1]}, fh, indent=1)
     return 0 if worst < 1e-9 else 1
 
 
