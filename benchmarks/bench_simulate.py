@@ -249,7 +249,7 @@ def write_readme(path: Path, load0: float, load1: float, sweep: dict | None) -> 
         lines.append(f"| sweep of {sweep['runs']} runs (Sec. 5.3 train, 3D), {sweep['workers']} workers against one "
                      f"process{means} (load average {sweep['load_average_end']:.1f} at its end) | "
                      f"{sweep['parallel_s']:.1f} s against {sweep['serial_s']:.1f} s | | "
-                     f"{sweep['speedup']:.3g} | | >= 1.9x | {'meets' if sweep['speedup'] >= 1.9 else 'misses'} |")
+                     f"{sweep['speedup']:.3f} | | >= 1.9x | {'meets' if sweep['speedup'] >= 1.9 else 'misses'} |")
         lines.append(f"| sweep: each run's slowdown side by side; start-up and tail | "
                      f"{sweep['side_by_side_slowdown']:.3g}x; {sweep['startup_and_tail_s']:.1f} s | | | | | |")
     text = path.read_text()
