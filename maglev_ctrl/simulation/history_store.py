@@ -108,8 +108,9 @@ class _FileBlock:
         self.fd = -1
 
     def open(self) -> None:
-        """Create the temporary file: its header, then zeros to its full size (a sparse
-        file: the samples not yet written read as zeros)."""
+        """Create the temporary file (mode 0o666 less the umask, as for any new file): its
+        header, then zeros to its full size (a sparse file: the samples not yet written read
+        as zeros)."""
         self.fd = os.open(self.tmp, os.O_RDWR | os.O_CREAT | os.O_TRUNC, 0o666)
         _pwrite_all(self.fd, memoryview(self.head), 0)
         os.ftruncate(self.fd, self.nbytes)
@@ -179,7 +180,6 @@ class DiskStore(MemoryStore):
         for b in self.blocks:
             os.fsync(b.fd)
             b.close_fd()
-            os.chmod(b.tmp, 0o666 & ~_umask())
             os.replace(b.tmp, self.folder / b.file)
         self._closed = True
 
@@ -219,12 +219,6 @@ def _plain(v: Any) -> Any:
     if isinstance(v, np.ndarray):
         return v.tolist()
     raise TypeError(f"{type(v).__name__} is not JSON serialisable")
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _check_block(folder: Path, file: str, spec: Mapping[str, Any]) -> None:
