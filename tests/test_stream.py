@@ -196,6 +196,32 @@ def test_open_refuses_a_truncated_history_file(streamed_folder, tmp_path):
     assert str(victim) in msg and f"{size - 8} bytes, expected {size}" in msg and "\n" not in msg
 
 
+def test_csv_of_a_streamed_result_is_the_in_memory_csv_written_in_bounded_memory(streamed_folder, short, tmp_path,
+                                                                                  monkeypatch):
+    """``SimulationResult.open(DIR).to_csv`` writes the same bytes as the same run held in
+    memory, reading its memory-mapped histories block by block: the largest traced
+    allocation while writing (after a first call, which also imports and sets up) is
+    below half of the histories' bytes; a table built whole would need all of them
+    (measured: 0.29 of them, mostly fixed buffers, with two samples per block)."""
+    import tracemalloc
+
+    from maglev_ctrl.simulation import results
+
+    ref = Simulation(short.scenario()).run().to_csv(tmp_path / "memory.csv").read_bytes()
+    res = SimulationResult.open(streamed_folder)
+    hist = sum(v.nbytes for v in res.channels.values())
+    monkeypatch.setattr(results, "CSV_BLOCK_ROWS", 2)
+    res.to_csv(tmp_path / "first.csv")
+    tracemalloc.start()
+    try:
+        path = res.to_csv(tmp_path / "streamed.csv")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert path.read_bytes() == ref
+    assert len(res.time) > 100 and peak < 0.5 * hist, (peak, hist)
+
+
 def test_open_refuses_a_file_whose_header_does_not_match_the_index(streamed_folder, tmp_path):
     d = _copy(streamed_folder, tmp_path / "copy")
     victim = d / "history-vehicle1.npy"

@@ -15,7 +15,9 @@ from .atomic import atomic_write
 from .channels import unit_of
 from .history_store import HistoryError, open_histories
 
-__all__ = ["SimulationResult", "unit_of", "jsonable", "HistoryError"]
+__all__ = ["SimulationResult", "unit_of", "jsonable", "HistoryError", "CSV_BLOCK_ROWS"]
+
+CSV_BLOCK_ROWS = 4096  # rows of one block of SimulationResult.to_csv (a few MB of text at most per block)
 
 
 def jsonable(v: Any) -> Any:
@@ -110,13 +112,17 @@ class SimulationResult:
         """Plain CSV (``pandas.read_csv(path)`` reads it as is): a header row
         ``time_s,<channel> [<unit>],...`` and one row per kept time step.  The metadata
         (scenario, parameters, summary, version) is in :meth:`metadata` and in the
-        ``summary.json`` the command line writes beside it.  Written atomically."""
+        ``summary.json`` the command line writes beside it.  Written atomically, in blocks
+        of :data:`CSV_BLOCK_ROWS` rows, so that a streamed result (channels memory-mapped
+        from its files) is written without loading its histories into memory."""
         path = Path(path)
         names = list(self.channels)
-        data = np.column_stack([self.time] + [self.channels[n] for n in names])
         with atomic_write(path, "w") as fh:
             fh.write(",".join(["time_s"] + [f"{n} [{unit_of(n)}]" for n in names]) + "\n")
-            np.savetxt(fh, data, delimiter=",", fmt="%.9g")
+            for a in range(0, len(self.time), CSV_BLOCK_ROWS):
+                rows = slice(a, a + CSV_BLOCK_ROWS)
+                block = np.column_stack([self.time[rows]] + [self.channels[n][rows] for n in names])
+                np.savetxt(fh, block, delimiter=",", fmt="%.9g")
         return path
 
     def to_npz(self, path: str | Path) -> Path:
