@@ -11,7 +11,9 @@ Cases (3D vehicle, the parameter files' values):
   solve_ivp RK45 baseline of ``baseline_numpy.py`` (target >= 100x), with the baseline's
   agreement check (peak midspan deflection and gap deviation within 1 %);
 * its time split (set-up, irregularity inputs, ground phase, compiled kernel, girder free
-  vibration, recording, result assembly) from a profile of the normal case;
+  vibration, recording, result assembly) from a profile of the normal case, and the
+  smooth track's ceiling: the baseline's CPU time over the profiled CPU time of the
+  compiled kernel alone (the ratio the run would reach if every other part cost nothing);
 * ten vehicles (d_v = 12.1 m, 230 km/h, one 25 m span, ``train_sec53.toml``) against real
   time (target >= 3x);
 * the first run in a fresh process with an empty code cache (target <= 10 s for any
@@ -174,6 +176,8 @@ def main() -> int:
         r_w, r_c = c["wall_s"] / t_tool, c["cpu_s"] / c_tool
         row(f"base case, {label}: Simulation(...).run(), cached", t_tool, "s", ">= 100x baseline", r_w, r_w >= 100,
             c_tool, r_c, r_c >= 100)
+        if grade == "none":
+            smooth, c_smooth = sc, c["cpu_s"]
     if a.quick:
         t_tool, c_tool, _ = whole_run(base, rep)
         row("base case, normal irregularity: Simulation(...).run(), cached", t_tool, "s", cpu=c_tool)
@@ -181,6 +185,9 @@ def main() -> int:
     parts = time_split(base, 1 if a.quick else 5)
     for part, ms in parts.items():
         row(f"  split (CPU): {part}", ms, "ms")
+    kernel_ms = time_split(smooth, 1 if a.quick else 5).get("compiled kernel", float("nan"))
+    row("  smooth track: ceiling of the CPU ratio, every part but the compiled kernel free (CPU ms)", kernel_ms, "ms",
+        "", None, None, None, c_smooth / (kernel_ms * 1e-3))
 
     train = load_scenario(models_dir() / "train_sec53.toml", overrides={"scenario.speed_kmh": 230.0})
     t_tr, c_tr, r = whole_run(train, rep)
