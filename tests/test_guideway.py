@@ -57,6 +57,23 @@ def test_table6_girders_share_frequency():
     assert GirderProperties.from_params(p, span_length=30.26).length == 30.26
 
 
+def test_mode_specs_follow_the_girder_values(g):
+    """The mode list (kept per girder value in a process) is the closed form of the girder
+    asked for: Eq. (30) for a girder equal to one seen before and for changed ones."""
+    from dataclasses import replace
+
+    for props in (g, replace(g), replace(g, length=30.0), replace(g, damping_vertical=0.05), g):
+        specs = props.mode_specs(("vertical", "torsion"))
+        assert [(s.family, s.label) for s in specs] == [("vertical", n) for n in range(1, props.n_modes_vertical + 1)] \
+            + [("torsion", n) for n in range(1, props.n_modes_torsion + 1)]
+        for s in specs:
+            assert s.omega == float(props.omega(s.family, s.label)) and s.zeta == props.damping(s.family)
+        w1 = math.pi ** 2 / props.length ** 2 * math.sqrt(props.EI_y / props.mass_per_length)
+        assert specs[0].omega == pytest.approx(w1, rel=1e-14)
+    assert replace(g, length=30.0).mode_specs()[0].omega == pytest.approx(g.mode_specs()[0].omega * (25 / 30) ** 2,
+                                                                         rel=1e-14)
+
+
 def test_mode_shapes_mass_normalised(g):
     xg, wg = np.polynomial.legendre.leggauss(80)
     xi = 0.5 * g.length * (xg + 1)

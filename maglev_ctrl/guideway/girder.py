@@ -36,6 +36,8 @@ Conventions
 from __future__ import annotations
 
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, fields, replace
 from typing import Any, Mapping, Sequence
 
@@ -67,6 +69,9 @@ _FLOAT_FIELDS_POSITIVE = ("length", "elastic_modulus", "shear_modulus", "area", 
 _FRACTION_FIELDS = ("damping_vertical", "damping_lateral", "damping_torsion")
 _INT_FIELDS = {"n_modes_vertical": 1, "n_modes_lateral": 0, "n_modes_torsion": 0}  # minimum value
 _PARAM_KEY = {"length": "span_length"}  # field name -> key of the 'guideway' parameter section
+SPECS_CACHE_SIZE = 16  # girders (by value) and family selections whose mode list a process keeps
+_SPECS: OrderedDict = OrderedDict()  # (type, value_key(), families) -> its ModeSpecs, most recent last
+_SPECS_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True)
@@ -220,10 +225,29 @@ class GirderProperties:
         return math.sqrt(2.0 / (m * self.length))
 
     # ------------------------------------------------------------ mode provider (guideway.modal)
+    def value_key(self) -> tuple:
+        """A hashable value identity of the girder: its fields, the floats by their bits
+        (``float.hex``), so that girders with the same key have the same modes bit for bit."""
+        return tuple(v.hex() if isinstance(v, float) else v for v in (getattr(self, f.name) for f in fields(self)))
+
     def mode_specs(self, families: Sequence[str] = SPAN_FAMILIES) -> tuple[ModeSpec, ...]:
-        """The span's modes of the asked families, family by family, n = 1, 2, ..."""
-        return tuple(ModeSpec(fam, float(self.omega(fam, n)), self.damping(fam), n)
-                     for fam in SPAN_FAMILIES if fam in families for n in range(1, self.n_modes(fam) + 1))
+        """The span's modes of the asked families, family by family, n = 1, 2, ...  A process
+        computes them once per girder value and family selection (the last
+        :data:`SPECS_CACHE_SIZE`; every run of a layout asks for them, a sweep's runs for the
+        same ones)."""
+        key = (type(self), self.value_key(), tuple(families))
+        with _SPECS_LOCK:
+            hit = _SPECS.get(key)
+            if hit is not None:
+                _SPECS.move_to_end(key)
+                return hit
+        specs = tuple(ModeSpec(fam, float(self.omega(fam, n)), self.damping(fam), n)
+                      for fam in SPAN_FAMILIES if fam in families for n in range(1, self.n_modes(fam) + 1))
+        with _SPECS_LOCK:
+            _SPECS[key] = specs
+            while len(_SPECS) > SPECS_CACHE_SIZE:
+                _SPECS.popitem(last=False)
+        return specs
 
     def shape_data(self) -> np.ndarray:
         """Runtime coefficients of the shapes: the bending and torsion amplitudes (Eq. 30)."""
