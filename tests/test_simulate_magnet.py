@@ -131,6 +131,52 @@ def test_validity_figure_is_eq18_on_the_recorded_channels():
     assert math.isnan(s["voltage_saturation_time_s"]) and math.isnan(s["contact_events"])
 
 
+def test_validity_figure_over_blocks_is_that_of_the_whole_chunk():
+    """The tracker takes a chunk's steps in blocks (a block at rest once): its figure, time,
+    position and magnet are those of |F_lin - F_nl| / F_o (Eqs. 18, 23, written out here)
+    evaluated on the whole chunk at once, the first in magnet-major order among equal
+    errors; a chunk whose error is NaN somewhere changes nothing."""
+    from maglev_ctrl.simulation.magnet_summary import VALIDITY_BLOCK, MagnetTracker
+
+    plan = plan_module.check_run(load_scenario().replace(grade="none"))
+    p, ems = plan.p, plan.model.ems
+    c, z_o = p["vehicle.magnet.mu0"] * p["vehicle.magnet.turns"] ** 2 * p["vehicle.magnet.pole_area"], \
+        p["vehicle.magnet.nominal_gap"]
+    tr = MagnetTracker(plan)
+    n, first = 5 * VALIDITY_BLOCK + 17, 2 * VALIDITY_BLOCK + 40  # at rest before step `first`
+    rng = np.random.default_rng(3)
+    Y = np.zeros((len(plan.read_outputs), n))
+    Y[tr.r_gap, first:] = rng.uniform(-2e-3, 2e-3, (len(tr.r_gap), n - first))
+    Y[tr.r_cur, first:] = rng.uniform(-1.0, 1.0, (len(tr.r_cur), n - first))
+    ties = [(5, first + 7), (2, first + 300), (2, n - 3)]  # (magnet, step): the same, largest error in 3 blocks
+    for k, j in ties:
+        Y[tr.r_gap[k], j], Y[tr.r_cur[k], j] = 4e-3, 0.0
+
+    def direct(Y):  # the whole chunk at once: (error, step, magnet)
+        dz, di = Y[tr.r_gap], Y[tr.r_cur]
+        rel = np.abs(ems.F_o + ems.k_i * di - ems.k_em * dz - c / 4 * ((ems.i_o + di) / (z_o + dz)) ** 2) / ems.F_o
+        k, j = np.unravel_index(int(np.argmax(rel)), rel.shape)
+        return rel[k, j], j, k
+
+    e, j, k = direct(Y)
+    assert (k, j) == ties[1]  # magnet-major order: the smallest magnet, then its earlier step
+    n0 = 1000
+    tr.store(0, n0, Y)
+    t = (n0 + j) * plan.sc.dt_s
+    assert tr.err[0] == pytest.approx(e, rel=1e-12) and tr.err[1] == t
+    assert tr.err[2] == pytest.approx(plan.X0[0] + tr.mag_x[k] + plan.sc.speed * t, abs=1e-9)
+    assert tr.err[3] == f"vehicle1.{tr.mags[k]}"
+    before = list(tr.err)
+    Z = np.zeros_like(Y)  # a chunk at rest: the error of the rest state (below the figure)
+    tr.store(0, n0 + n, Z)
+    assert tr.err == before and direct(Z)[0] < e
+    W = Y.copy()  # a larger error in a chunk that has a NaN: not taken
+    W[tr.r_gap[3], 5] = 6e-3
+    W[tr.r_cur[1], -1] = np.nan
+    tr.store(0, n0 + 2 * n, W)
+    assert tr.err == before
+
+
 def test_saturation_and_contact_summaries_are_those_of_the_channels():
     """A nonlinear run with a 60 V chopper, a 16 A current limit (i_o = 15.8 A) and the
     skid 0.9 mm beyond the nominal gap: the saturation times and the contact events in the summary are

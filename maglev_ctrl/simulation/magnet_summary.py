@@ -34,6 +34,11 @@ __all__ = ["MagnetTracker", "MAGNET_SUMMARY_KEYS", "LIMIT_RTOL"]
 
 LIMIT_RTOL = 1e-9  # a value within this relative distance of its limit is at the limit
 MAX_EVENT_MESSAGES = 20  # contact events listed one by one in the messages
+# steps of one block of the validity figure: its work arrays (32 magnets: 64 kB each) stay
+# small; arrays of a whole 2048-step chunk (0.5 MB each) came as fresh pages (measured on
+# the loaded 2-core machine: 3.3 ms per smooth base run in the run, 1.0 ms on the same
+# data in warm arrays; 1.5 ms in blocks of 256, against 1.8 ms in blocks of 128 or 512)
+VALIDITY_BLOCK = 256
 
 NAN = float("nan")
 MAGNET_SUMMARY_KEYS = (
@@ -92,18 +97,38 @@ class MagnetTracker:
         return float(plan.X0[i] + self.mag_x[k] + plan.sc.speed * t)
 
     def _validity(self, i: int, n0: int, Y: np.ndarray) -> None:
+        """The largest error of the steps of ``Y`` and where it is (the first in magnet-major
+        order among equal ones), replacing the run's if larger; a chunk with a NaN error
+        changes nothing.  The steps go in blocks of :data:`VALIDITY_BLOCK`
+        (small work arrays, see there); a block at rest (every gap and current deviation
+        exactly zero) has the error of the rest state at every step, computed once."""
+        best, rest = None, False  # (error, magnet, step) of the chunk; the rest state computed
+        for a in range(0, Y.shape[1], VALIDITY_BLOCK):
+            dz, di = Y[self.r_gap, a:a + VALIDITY_BLOCK], Y[self.r_cur, a:a + VALIDITY_BLOCK]
+            if not (dz.any() or di.any()):  # at rest: every step has the error of the first
+                if rest:
+                    continue
+                dz, di, rest = dz[:, :1], di[:, :1], True
+            rel = self._error(dz, di)
+            k, j = np.unravel_index(int(np.argmax(rel)), rel.shape)
+            e = rel[k, j]
+            if e != e:  # NaN: the chunk's largest error is undefined
+                return
+            if best is None or e > best[0] or (e == best[0] and k < best[1]):
+                best = (e, k, a + j)
+        if best is not None and best[0] > self.err[0]:
+            e, k, j = best
+            t = float((n0 + j) * self.h)
+            self.err = [float(e), t, self._position(i, k, t), f"vehicle{i + 1}.{self.mags[k]}"]
+
+    def _error(self, dz: np.ndarray, di: np.ndarray) -> np.ndarray:
+        """``|F_lin - F_nl| / F_o`` of every magnet (rows) and step (columns) from its gap
+        and current deviations."""
         ems = self.plan.model.ems
-        dz, di = Y[self.r_gap], Y[self.r_cur]
-        if not (dz.any() or di.any()):  # at rest: every step has the error of the first
-            dz, di = dz[:, :1], di[:, :1]
         F_lin = ems.F_o + self.lin.forces(di, dz, None)[0]  # Eq. (23)
         z_abs = np.maximum(self.nl.z_o + dz, self.floor)
         F_nl = self.nl.force(ems.i_o + di, z_abs)  # Eq. (18)
-        rel = np.abs(F_lin - F_nl) / ems.F_o
-        k, j = np.unravel_index(int(np.argmax(rel)), rel.shape)
-        if rel[k, j] > self.err[0]:
-            t = float((n0 + j) * self.h)
-            self.err = [float(rel[k, j]), t, self._position(i, k, t), f"vehicle{i + 1}.{self.mags[k]}"]
+        return np.abs(F_lin - F_nl) / ems.F_o
 
     def _saturation(self, i: int, n0: int, Y: np.ndarray) -> None:
         ems = self.plan.model.ems
