@@ -517,12 +517,28 @@ def rail_maps(ops: Ops, W: Any, V: Any, Theta: Any, e_y: Any, mode_hg: Any, twis
 
 def free_vibration(q0: Any, v0: Any, omega: Any, zeta: Any, tau: Any) -> tuple[Any, Any, Any]:
     """Exact under-damped free vibration ``q'' + 2 zeta omega q' + omega^2 q = 0`` from
-    ``(q0, v0)`` at 0: ``(q, q', q'')`` at ``tau`` (broadcasting arrays)."""
+    ``(q0, v0)`` at 0: ``(q, q', q'')`` at ``tau`` (broadcasting arrays)::
+
+        q   = e (q0 cos(wd tau) + C2 sin(wd tau)),   e = exp(-a tau),  a = zeta omega,
+        q'  = e ((wd C2 - a q0) cos(wd tau) - (a C2 + wd q0) sin(wd tau)),
+        q'' = -2 a q' - omega^2 q,   wd = omega sqrt(1 - zeta^2),  C2 = (v0 + a q0) / wd.
+
+    The operations run into a few arrays of the result's shape (a run's free phase is
+    modes x steps, and every fresh array of that size costs its page faults)."""
     wd = omega * np.sqrt(1 - zeta ** 2)
     a = zeta * omega
     C2 = (v0 + a * q0) / wd
-    e = np.exp(-a * tau)
-    cs, sn = np.cos(wd * tau), np.sin(wd * tau)
-    q = e * (q0 * cs + C2 * sn)
-    v = e * ((wd * C2 - a * q0) * cs - (a * C2 + wd * q0) * sn)
-    return q, v, -2 * a * v - omega ** 2 * q
+    shape = np.broadcast_shapes(*(np.shape(x) for x in (q0, v0, omega, zeta, tau)))
+    e, cs, sn, work, q, v, acc = (np.empty(shape) for _ in range(7))
+    np.exp(np.multiply(-a, tau, out=e), out=e)
+    np.cos(np.multiply(wd, tau, out=sn), out=cs)
+    np.sin(sn, out=sn)
+    np.multiply(q0, cs, out=q)
+    q += np.multiply(C2, sn, out=work)
+    q *= e
+    np.multiply(wd * C2 - a * q0, cs, out=v)
+    v -= np.multiply(a * C2 + wd * q0, sn, out=work)
+    v *= e
+    np.multiply(-2 * a, v, out=acc)
+    acc -= np.multiply(omega ** 2, q, out=work)
+    return tuple(x[()] if x.ndim == 0 else x for x in (q, v, acc))  # scalar operands: NumPy scalars
