@@ -24,11 +24,14 @@ from maglev_ctrl.vehicle.model import build_vehicle
 
 
 @pytest.mark.parametrize("name", ["Wk", "Wd"])
-@pytest.mark.parametrize("n", [2, 3, 1000, 7201])
-def test_weighted_rms_is_lsims(name, n):
+@pytest.mark.parametrize("n, rest", [(2, 0), (3, 0), (1000, 0), (7201, 0), (3, 1), (1000, 999), (7201, 4791)])
+def test_weighted_rms_is_lsims(name, n, rest):
     """Same discrete map as lsim (linear interpolation between samples), another summation
-    order: the weighted RMS agrees to 1e-13 relative."""
+    order: the weighted RMS agrees to 1e-13 relative, also for a signal that starts with
+    ``rest`` zeros (the response is not computed there) and has zeros after its start."""
     a = np.random.default_rng(n).standard_normal(n)
+    a[:rest] = 0.0
+    a[rest + (n - rest) // 2:rest + (n - rest) // 2 + 10] = 0.0
     dt = 5e-4
     y = signal.lsim(comfort.WEIGHTINGS[name].transfer(), a, np.arange(n) * dt)[1]
     assert comfort.weighted_rms(a, dt, name) == pytest.approx(float(np.sqrt(np.mean(y ** 2))), rel=1e-13)

@@ -126,19 +126,26 @@ def _response_from_rest(discrete: tuple[np.ndarray, ...], u: np.ndarray) -> np.n
     linearly interpolated between samples: ``x_i = Ad x_(i-1) + Bd0 u_(i-1) + Bd1 u_i``,
     the map of ``scipy.signal.lsim``, with the recursion run as a prefix scan over powers of
     ``Ad`` instead of a loop over the samples.  The sums are the same, taken in another
-    order (the RMS agrees with ``lsim`` to 1e-15)."""
+    order (the RMS agrees with ``lsim`` to 1e-15).  Before the first non-zero input the
+    system is at rest and the response is zero: the scan starts at the last zero sample
+    (a cabin on a smooth track before the first span: two thirds of the base case)."""
     Ad, Bd0, Bd1, C, D = discrete
-    n = Ad.shape[0]
-    f = np.outer(Bd0, u[:-1]) + np.outer(Bd1, u[1:])  # (n, N - 1) forcing of steps 1..N-1
+    y = np.zeros(len(u))
+    nonzero = np.flatnonzero(u)
+    if not nonzero.size:
+        return y
+    u = u[max(int(nonzero[0]) - 1, 0):]
+    N, n = len(u), Ad.shape[0]
     # x_i = sum_j Ad^(i-j) f_j as a prefix scan: after level l every x_i holds the terms
     # j > i - 2^(l+1); 13 levels of (n x n) @ (n x N) products for 7200 samples
-    X = np.zeros((n, len(u)))
-    X[:, 1:] = f
+    X, work = np.zeros((n, N)), np.empty((n, N))
+    np.add(np.outer(Bd0, u[:-1]), np.outer(Bd1, u[1:]), out=X[:, 1:])  # forcing of steps 1..N-1
     P, s = Ad, 1
-    while s < len(u):
-        X[:, s:] = X[:, s:] + P @ X[:, :-s]
+    while s < N:
+        X[:, s:] += np.matmul(P, X[:, :-s], out=work[:, :N - s])
         P, s = P @ P, 2 * s
-    return C @ X + D[0] * u
+    y[len(y) - N:] = C @ X + D[0] * u
+    return y
 
 
 def weighted_rms_from_psd(freq_hz: np.ndarray, psd: np.ndarray, name: str = "Wk") -> float:
