@@ -190,5 +190,17 @@ def sperling_index(acc: np.ndarray, dt: float, direction: str = "vertical", t_mi
         raise ParameterError(f"sperling_index: dt = {dt!r}; expected a positive sample time in s")
     a = np.asarray(acc, float)[int(round(t_min_s / dt)):]
     nper = min(len(a), int(2 ** np.ceil(np.log2(20.0 / dt))))  # 20 s segments: 0.05 Hz resolution
-    f, P = welch(a, fs=1 / dt, nperseg=nper, window="hann", detrend="constant")
+    f, P = welch(a, fs=1 / dt, nperseg=nper, window=_hann(nper) if nper > 0 else "hann", detrend="constant")
     return sperling_index_from_psd(f, P, direction)
+
+
+@functools.lru_cache(maxsize=8)
+def _hann(n: int) -> np.ndarray:
+    """``scipy.signal.get_window("hann", n)`` (the window ``welch`` makes of the name), once
+    per length in a process: a run's histories have one length, and building the window
+    is a quarter of the Welch estimate of one."""
+    from scipy.signal import get_window
+
+    w = get_window("hann", n)
+    w.setflags(write=False)
+    return w
