@@ -48,8 +48,10 @@ class GirderWindow:
                              f"{modes.n_units} units")
         self.first, self.count = int(first), int(count)
         units = range(self.first, self.first + self.count)
-        self.sub = ModalModel([modes.units[u] for u in units], modes.starts[self.first:self.first + self.count],
-                              modes.families)
+        # a window of every unit (one span, or a train on its only span) is the layout's model itself
+        self.sub = modes if (self.first, self.count) == (0, modes.n_units) else \
+            ModalModel([modes.units[u] for u in units], modes.starts[self.first:self.first + self.count],
+                       modes.families)
         # both flat vectors are ordered by family, then unit, then the provider's order, so
         # the window's modes are the layout's modes on its units, in index order
         self.index = np.array([m.index for m in modes.modes if m.span in units], dtype=int)
