@@ -50,6 +50,15 @@ MAGNET_SUMMARY_KEYS = (
     "contact_peak_force_N", "contact_peak_magnet_name")
 
 
+def _row_index(rows: list[int]) -> slice | np.ndarray:
+    """The rows as a slice when they are consecutive (a chunk's rows are then read as a
+    view), else as an index array."""
+    r = np.asarray(rows, dtype=np.intp)
+    if r.size and np.array_equal(r, np.arange(r[0], r[0] + r.size)):
+        return slice(int(r[0]), int(r[0]) + r.size)
+    return r
+
+
 class MagnetTracker:
     """Running magnet statistics of one run (see the module text)."""
 
@@ -67,6 +76,7 @@ class MagnetTracker:
             self.floor = p["vehicle.limits.field_gap_floor"]
             self.r_gap = [rows[f"{g}.gap"] for g in self.mags]
             self.r_cur = [rows[f"{self.loops[k]}.current"] for k in m.groups["magnet_loop"]]
+            self._take = (_row_index(self.r_gap), _row_index(self.r_cur))  # how the rows are read from a chunk
             self.err = [-math.inf, NAN, NAN, ""]  # value, time, position, magnet
         elif self.mode == "nonlinear":
             self.v_max, self.i_max = plan.p["vehicle.limits.voltage_max"], plan.p["vehicle.limits.current_max"]
@@ -103,14 +113,15 @@ class MagnetTracker:
         (small work arrays, see there); a block at rest (every gap and current deviation
         exactly zero) has the error of the rest state at every step, computed once."""
         best, rest = None, False  # (error, magnet, step) of the chunk; the rest state computed
+        gap, cur = self._take
         for a in range(0, Y.shape[1], VALIDITY_BLOCK):
-            dz, di = Y[self.r_gap, a:a + VALIDITY_BLOCK], Y[self.r_cur, a:a + VALIDITY_BLOCK]
+            dz, di = Y[gap, a:a + VALIDITY_BLOCK], Y[cur, a:a + VALIDITY_BLOCK]
             if not (dz.any() or di.any()):  # at rest: every step has the error of the first
                 if rest:
                     continue
                 dz, di, rest = dz[:, :1], di[:, :1], True
             rel = self._error(dz, di)
-            k, j = np.unravel_index(int(np.argmax(rel)), rel.shape)
+            k, j = divmod(int(np.argmax(rel)), rel.shape[1])  # the first largest, magnet-major
             e = rel[k, j]
             if e != e:  # NaN: the chunk's largest error is undefined
                 return
@@ -125,10 +136,12 @@ class MagnetTracker:
         """``|F_lin - F_nl| / F_o`` of every magnet (rows) and step (columns) from its gap
         and current deviations."""
         ems = self.plan.model.ems
-        F_lin = ems.F_o + self.lin.forces(di, dz, None)[0]  # Eq. (23)
-        z_abs = np.maximum(self.nl.z_o + dz, self.floor)
-        F_nl = self.nl.force(ems.i_o + di, z_abs)  # Eq. (18)
-        return np.abs(F_lin - F_nl) / ems.F_o
+        err = ems.F_o + self.lin.forces(di, dz, None)[0]  # F_lin, Eq. (23)
+        z_abs = np.add(self.nl.z_o, dz)
+        err -= self.nl.force(ems.i_o + di, np.maximum(z_abs, self.floor, out=z_abs))  # F_nl, Eq. (18)
+        err = np.abs(err, out=err)
+        err /= ems.F_o
+        return err
 
     def _saturation(self, i: int, n0: int, Y: np.ndarray) -> None:
         ems = self.plan.model.ems
