@@ -334,7 +334,7 @@ def shared_kernels() -> None:
     code = (_PRELUDE + "import re\nfrom pathlib import Path\nfrom maglev_ctrl.config.load import load_config\n"
             "from maglev_ctrl.simulation.codegen import cache_dir\n"
             "count = lambda: len([p for p in Path(cache_dir()).glob('maglev_*.so') "
-            "if re.fullmatch(r'maglev_[0-9a-f]{20}_[0-9]+\\.so', p.name)])\nOUT = {}\n")
+            "if re.fullmatch(r'maglev_[0-9a-f]{20}_[0-9]+(_n[0-9a-f]{10})?\\.so', p.name)])\nOUT = {}\n")
     steps = [("base case", FIRST_RUNS["base case"]),
              ("k4 sweep (22000, 30000 N/m)", "for k4 in (22000.0, 30000.0):\n"
               "    cfg = load_config(None, overrides={'controller.k4': k4}); Simulation(cfg.scenario, cfg.params).run()"),

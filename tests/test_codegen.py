@@ -95,6 +95,32 @@ def test_entry_is_built_once_and_verified(cache):
 
 
 @needs_cc
+def test_native_library_is_named_after_its_processor_target(cache, monkeypatch):
+    """``native=True`` compiles with -march=native under ``<name>_n<tag>``, the tag a hash of
+    the target the compiler resolves here (the same in a second call); the values agree
+    with the portable build's to rounding; ``MAGLEV_CTRL_NATIVE=0`` builds the portable
+    library under the plain name."""
+    tag = codegen.native_tag("gcc")
+    assert tag is not None and len(tag) == 10 and tag == codegen.native_tag("gcc")
+    fun = make_fun()
+    fast = codegen.compiled(fun, NAME, "cache test", native=True)
+    meta = json.loads((cache / f"{NAME}_n{tag}.json").read_text())
+    assert codegen.NATIVE_FLAG in meta["cflags"] and codegen.verify_entry(f"{NAME}_n{tag}") is None
+    monkeypatch.setenv("MAGLEV_CTRL_NATIVE", "0")
+    assert codegen.native_tag("gcc") is None
+    plain = codegen.compiled(fun, NAME, "cache test", native=True)
+    assert codegen.NATIVE_FLAG not in _meta(cache)["cflags"]
+    np.testing.assert_allclose(_values(fast), _values(plain), rtol=1e-13, atol=1e-13 * np.abs(_values(plain)).max())
+
+
+def test_native_tag_is_none_for_a_compiler_that_rejects_the_option(tmp_path):
+    fake = tmp_path / "cc"
+    fake.write_text("#!/bin/sh\necho \"error: unknown option $1\" >&2\nexit 1\n")
+    fake.chmod(0o755)
+    assert codegen.native_tag(str(fake)) is None
+
+
+@needs_cc
 @pytest.mark.parametrize("damage", ["truncate 1000", "truncate 4096", "truncate 170000", "flip one byte"])
 def test_damaged_library_is_rebuilt_with_one_warning(cache, damage):
     fun = make_fun()

@@ -88,7 +88,7 @@ _COUNT = textwrap.dedent("""
     counts = []
     for path, ov in json.loads(sys.argv[1]):
         Simulation(load_scenario(path and models_dir() / path, overrides=ov), compiled=True).run()
-        counts.append(sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+", p.stem)) for p in cache_dir().glob("*.so")))
+        counts.append(sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+(_n[0-9a-f]{10})?", p.stem)) for p in cache_dir().glob("*.so")))
     print(json.dumps(counts))
 """)
 

@@ -62,7 +62,11 @@ def test_nonlinear_and_linear_agree_to_second_order_in_the_amplitude():
 
 def test_infinite_limits_without_contact_are_the_unlimited_model_bit_for_bit(monkeypatch):
     """With contact off and V_max = i_max = inf the limit code changes nothing: the run
-    equals the run of the plain Eqs. (18)-(19) model (built without limits) exactly."""
+    equals the run of the plain Eqs. (18)-(19) model (built without limits) exactly.  Both
+    compiled portable (``MAGLEV_CTRL_NATIVE=0``): for this processor the compiler fuses
+    multiplies and adds where it finds them, differently in the two codes, which then
+    agree to rounding only."""
+    monkeypatch.setenv("MAGLEV_CTRL_NATIVE", "0")
     p = default_params().with_overrides({"vehicle.limits.contact": False, "vehicle.limits.voltage_max": math.inf,
                                          "vehicle.limits.current_max": math.inf})
     limited = _run({"scenario.magnet_model": "nonlinear"}, p)

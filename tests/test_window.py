@@ -149,7 +149,7 @@ _COUNT = textwrap.dedent("""
         Simulation(load_scenario(overrides=ov), compiled=True).run()
         # coupled-step kernels only (the ground recursion and the irregularity evaluator
         # are compiled once per process structure, whatever the layout)
-        counts.append(sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+", p.stem)) for p in cache_dir().glob("*.so")))
+        counts.append(sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+(_n[0-9a-f]{10})?", p.stem)) for p in cache_dir().glob("*.so")))
     print(json.dumps(counts))
 """)
 
@@ -186,7 +186,7 @@ _SHARED = textwrap.dedent("""
     from maglev_ctrl.simulation.codegen import cache_dir
     runs, out = json.loads(sys.argv[1]), {}
     padded = [simulate.Simulation(load_scenario(overrides=ov), compiled=True).run() for ov in runs]
-    out["count"] = sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+", p.stem)) for p in cache_dir().glob("*.so"))
+    out["count"] = sum(bool(re.fullmatch(r"maglev_[0-9a-f]{20}_[0-9]+(_n[0-9a-f]{10})?", p.stem)) for p in cache_dir().glob("*.so"))
     simulate.kernel_slots = lambda slots: slots  # one slot per vehicle on the window, none empty
     exact = [simulate.Simulation(load_scenario(overrides=ov), compiled=True).run() for ov in runs]
     out["error"] = [max(float(np.max(np.abs(a[k] - b[k])) / max(np.max(np.abs(b[k])), 1e-300))

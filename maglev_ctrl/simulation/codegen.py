@@ -32,6 +32,16 @@ counter.  The rules that keep a damaged cache from crashing a run:
 function's graph, the CasADi version and the platform in it); the loaded library is also
 checked to have the inputs and outputs of ``fun``.
 
+A library requested with ``native=True`` (the coupled kernels) is compiled for this
+machine's processor (``-march=native``: its fused multiply-add and vector instructions;
+measured on the 2-core development machine, the base case's compiled kernel took 8.6
+against 12.4 ms).  Its entry name then ends in a tag of what the compiler makes of
+``-march=native`` here (:func:`native_tag`), so a cache shared by machines of other
+processors keeps one entry per processor and never loads another's; its results differ
+from a portable build's by rounding (the fused operations round once).
+``MAGLEV_CTRL_NATIVE=0``, or a compiler that does not take the option, builds portable
+code under the plain name.
+
 Messages go through :mod:`warnings` (fallbacks, rebuilds) and the ``maglev_ctrl.codegen``
 logger (what is compiled, how long it took, the compiler's output); the caller decides
 what to show.
@@ -65,13 +75,14 @@ except ImportError:  # pragma: no cover
     fcntl = None
 
 __all__ = ["compiler_available", "cache_dir", "compiled", "request", "Build", "meanwhile", "verify_entry",
-           "CompileWarning"]
+           "CompileWarning", "native_tag", "NATIVE_FLAG"]
 
 log = logging.getLogger("maglev_ctrl.codegen")
 
 OPTIMIZE = "-O2"  # the default optimisation level; request(optimize=...) per library
 CFLAGS = ("-shared", "-fPIC")
 MAX_UNITS = 3  # a large generated file is compiled as at most this many units side by side
+NATIVE_FLAG = "-march=native"  # the option of a request(native=True) library (see the module text)
 
 
 class CompileWarning(UserWarning):
@@ -119,6 +130,35 @@ def _compiler_id(cc: str) -> str:
         out = ""
     first = out.strip().splitlines()[0] if out.strip() else "unknown version"
     return f"{cc} ({first})"
+
+
+@functools.lru_cache(maxsize=8)
+def _native_tag(cc: str) -> str | None:
+    try:
+        out = subprocess.run([cc, NATIVE_FLAG, "-###", "-x", "c", "-c", "-o", os.devnull, "-"], input="",
+                             capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    # the compiler's own command with the target spelt out: gcc's -march=<cpu> and every
+    # -m<isa>, clang's -target-cpu <cpu> and -target-feature <isa> pairs
+    words = [w.strip('"\'') for w in out.stderr.split()]
+    target = [w for w in words if w.startswith("-m")]
+    target += [f"{w} {v}" for w, v in zip(words, words[1:]) if w in ("-target-cpu", "-target-feature")]
+    if not any(w.startswith(("-march=", "-target-cpu")) for w in target):
+        return None  # the option was not understood as a processor target
+    return hashlib.sha256(" ".join(sorted(set(target))).encode()).hexdigest()[:10]
+
+
+def native_tag(cc: str | None = None) -> str | None:
+    """A short hash of the processor target ``-march=native`` means to the compiler ``cc``
+    (default :func:`compiler_available`) on this machine, or None when native code is off
+    (``MAGLEV_CTRL_NATIVE=0``, no compiler, or a compiler that rejects the option)."""
+    cc = cc or compiler_available()
+    if cc is None or os.environ.get("MAGLEV_CTRL_NATIVE", "1").strip() == "0":
+        return None
+    return _native_tag(cc)
 
 
 def verify_entry(name: str) -> str | None:
@@ -172,7 +212,7 @@ def _generate(fun: ca.Function, name: str, folder: str) -> Path:
     return src
 
 
-def _compile_split(cc: str, src: Path, lib: Path, optimize: str) -> subprocess.CompletedProcess | None:
+def _compile_split(cc: str, src: Path, lib: Path, flags: list[str]) -> subprocess.CompletedProcess | None:
     """Compile ``src`` into ``lib`` as translation units side by side, one per core
     (:func:`~.csplit.split_source`), then link them; None when the file is not worth
     splitting (or this machine has one core): the caller compiles it whole, as it does
@@ -185,7 +225,7 @@ def _compile_split(cc: str, src: Path, lib: Path, optimize: str) -> subprocess.C
         unit = src.with_name(f"{src.stem}_unit{k}.c")
         unit.write_text(text)
         units.append(unit)
-    procs = [subprocess.Popen([cc, optimize, "-fPIC", "-c", "-o", str(u.with_suffix(".o")), str(u)],
+    procs = [subprocess.Popen([cc, *flags, "-fPIC", "-c", "-o", str(u.with_suffix(".o")), str(u)],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for u in units]
     errors = [p.communicate()[1] for p in procs]
     if any(p.returncode for p in procs):
@@ -194,10 +234,11 @@ def _compile_split(cc: str, src: Path, lib: Path, optimize: str) -> subprocess.C
                           capture_output=True, text=True)
 
 
-def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE) -> None:
+def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE, native: bool = False) -> None:
     """Compile the generated ``src`` and store library + metadata in the cache (no CasADi
-    call: this runs in a build thread).  Raises ``RuntimeError`` with the compiler's first
-    message line when it fails."""
+    call: this runs in a build thread), for this processor with ``native``.  Raises
+    ``RuntimeError`` with the compiler's first message line when it fails."""
+    flags = [optimize, NATIVE_FLAG] if native else [optimize]
     so, meta_path, _ = _paths(name)
     try:
         builds = int(json.loads(meta_path.read_text()).get("builds", 0))
@@ -206,11 +247,11 @@ def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE) -
     lib = src.with_suffix(".so")
     log.info("compiling %s with %s ...", what or name, cc)
     t0 = time.perf_counter()
-    res = _compile_split(cc, src, lib, optimize)
+    res = _compile_split(cc, src, lib, flags)
     if res is None or res.returncode != 0 or not lib.exists():
         if res is not None:
             log.debug("split compile of %s failed, compiling it whole:\n%s", name, res.stderr)
-        res = subprocess.run([cc, optimize, *CFLAGS, "-o", str(lib), str(src), "-lm"], capture_output=True,
+        res = subprocess.run([cc, *flags, *CFLAGS, "-o", str(lib), str(src), "-lm"], capture_output=True,
                              text=True)
     if res.returncode != 0 or not lib.exists():
         log.debug("compiler output for %s:\n%s", name, res.stderr)
@@ -218,7 +259,7 @@ def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE) -
         raise RuntimeError(first.strip()[:300])
     log.info("compiled %s in %.1f s", name, time.perf_counter() - t0)
     meta = {"name": name, "library_size": lib.stat().st_size, "library_sha256": _sha256(lib),
-            "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": [optimize, *CFLAGS],
+            "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": [*flags, *CFLAGS],
             "source_sha256": _sha256(src), "builds": builds + 1,
             "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     with _WRITE_LOCK:  # atomic_write reads the process umask by setting it: one writer at a time
@@ -288,8 +329,8 @@ class Build:
     CasADi is never used from two threads at once.  The warnings of the request are issued
     by :meth:`result`, in the caller's thread."""
 
-    def __init__(self, fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE):
-        self.fun, self.name, self.what, self.optimize = fun, name, what, optimize
+    def __init__(self, fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE, native: bool = False):
+        self.fun, self.name, self.what, self.optimize, self.native = fun, name, what, optimize, native
         self._done: ca.Function | None = None
         self._warnings: list[str] = []
         self._error: Exception | None = None
@@ -342,7 +383,7 @@ class Build:
                     if (now or problem) != "missing":
                         self._warnings.append(f"maglev_ctrl: compiled-code cache entry {so.name} is damaged "
                                               f"({now or problem}); rebuilding it")
-                    _build(src, name, cc, self.what, self.optimize)
+                    _build(src, name, cc, self.what, self.optimize, self.native)
         except (RuntimeError, OSError) as exc:
             self._error = exc
         finally:
@@ -382,7 +423,7 @@ _PENDING_LOCK = threading.Lock()
 _WRITE_LOCK = threading.Lock()
 
 
-def request(fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE) -> Build:
+def request(fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE, native: bool = False) -> Build:
     """Start obtaining ``fun`` compiled as ``name`` (arguments as for :func:`compiled`) and
     return at once: a verified cache entry is loaded now; otherwise the C source is
     generated now and compiled in a background thread, so that several libraries
@@ -390,12 +431,17 @@ def request(fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZ
     :class:`Build` waits and gives the function; until then a :func:`compiled` or
     :func:`request` of the same ``name`` in this process joins the same build.
     ``optimize`` is the compiler's optimisation option (``"-O1"`` for a library whose
-    compile time matters more than a few per cent of its speed)."""
+    compile time matters more than a few per cent of its speed); ``native``: compiled for
+    this processor, the entry named ``<name>_n<tag>`` (:func:`native_tag`; see the module
+    text), when native code is on."""
+    tag = native_tag() if native else None
+    if tag is not None:
+        name = f"{name}_n{tag}"
     with _PENDING_LOCK:
         build = _PENDING.get(name)
         if build is not None:
             return build
-        build = _PENDING[name] = Build(fun, name, what, optimize)
+        build = _PENDING[name] = Build(fun, name, what, optimize, tag is not None)
     try:
         build._start()
     except BaseException:  # e.g. an interrupt while generating: no half-started entry stays
@@ -405,12 +451,13 @@ def request(fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZ
     return build
 
 
-def compiled(fun: ca.Function, name: str, what: str = "") -> ca.Function:
+def compiled(fun: ca.Function, name: str, what: str = "", native: bool = False) -> ca.Function:
     """``fun`` compiled to C (cached as ``name`` in :func:`cache_dir`), or ``fun`` itself
     after one :class:`CompileWarning` when there is no compiler or compilation fails.
 
     ``name`` identifies the function exactly (put a hash of it in the name); ``what`` is a
     short description for the log ("3d vehicle, 30 girder modes").  With
     ``MAGLEV_CTRL_NO_COMPILE`` set, ``fun`` is returned without a warning (asked for).
-    Waits for the build; :func:`request` is the same without waiting."""
-    return request(fun, name, what)._finish(3)
+    ``native``: for this processor (:func:`request`).  Waits for the build; :func:`request`
+    is the same without waiting."""
+    return request(fun, name, what, native=native)._finish(3)

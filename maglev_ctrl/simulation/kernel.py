@@ -773,7 +773,7 @@ class CoupledModel:
         want = compiler_available() is not None if compiled is None else compiled
         what = f"{self.model.kind} vehicle ({self.model.magnet} magnet) x {self.n_vehicles}, {self.nm} girder modes" + \
             (f", delay line of {self.n_delay}" if self.n_delay else "")
-        fun = codegen.compiled(acc, name, what) if want else acc
+        fun = codegen.compiled(acc, name, what, native=True) if want else acc  # for this processor
         self._chunks[key] = fun
         return fun
 
@@ -1046,7 +1046,7 @@ class CompiledGround(HalfStepInputs):
         want = compiler_available() is not None if compiled is None else compiled
         what = f"ground phase of the {model.kind} vehicle ({model.magnet} magnet)" + \
             (f", delay line of {self.cm.n_delay}" if self.cm.n_delay else "")
-        self._chunk = codegen.request(chunk, chunk.name(), what) if want else chunk
+        self._chunk = codegen.request(chunk, chunk.name(), what, native=True) if want else chunk
         self._fun = None
         self.P = self.cm.parameter_vector(0.0, [0.0], ModalModel([], [], ()).runtime_parameters())
 
