@@ -98,19 +98,24 @@ def test_entry_is_built_once_and_verified(cache):
 def test_native_library_is_named_after_its_processor_target(cache, monkeypatch):
     """``native=True`` compiles with -march=native under ``<name>_n<tag>``, the tag a hash of
     the target the compiler resolves here (the same in a second call); the values agree
-    with the portable build's to rounding; ``MAGLEV_CTRL_NATIVE=0`` builds the portable
-    library under the plain name."""
+    with the portable build's to rounding, and with ``fused=False`` (``<name>_u<tag>``)
+    bit for bit; ``MAGLEV_CTRL_NATIVE=0`` builds the portable library under the plain
+    name."""
     tag = codegen.native_tag("gcc")
     assert tag is not None and len(tag) == 10 and tag == codegen.native_tag("gcc")
     fun = make_fun()
     fast = codegen.compiled(fun, NAME, "cache test", native=True)
     meta = json.loads((cache / f"{NAME}_n{tag}.json").read_text())
     assert codegen.NATIVE_FLAG in meta["cflags"] and codegen.verify_entry(f"{NAME}_n{tag}") is None
+    unfused = codegen.request(fun, NAME, "cache test", native=True, fused=False).result()
+    meta = json.loads((cache / f"{NAME}_u{tag}.json").read_text())
+    assert {codegen.NATIVE_FLAG, codegen.UNFUSED_FLAG} <= set(meta["cflags"])
     monkeypatch.setenv("MAGLEV_CTRL_NATIVE", "0")
     assert codegen.native_tag("gcc") is None
     plain = codegen.compiled(fun, NAME, "cache test", native=True)
     assert codegen.NATIVE_FLAG not in _meta(cache)["cflags"]
     np.testing.assert_allclose(_values(fast), _values(plain), rtol=1e-13, atol=1e-13 * np.abs(_values(plain)).max())
+    assert np.array_equal(_values(unfused), _values(plain))  # unfused: the portable numbers bit for bit
 
 
 def test_native_tag_is_none_for_a_compiler_that_rejects_the_option(tmp_path):

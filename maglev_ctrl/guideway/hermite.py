@@ -169,5 +169,7 @@ def _request(tops: tuple[int, ...], M: int) -> codegen.Build | None:
     # exactly (cheaper than serialising the graph of a function with 5 M-long arguments)
     h = hashlib.sha256(Path(__file__).read_bytes())
     h.update(f"{fun.name()}|{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
+    # for this processor (its vector instructions), without fused multiply-adds: the values
+    # stay those of the NumPy evaluator bit for bit
     return codegen.request(fun, f"maglev_{fun.name()}_{h.hexdigest()[:16]}",
-                           f"irregularity evaluation, channel orders {tops}")
+                           f"irregularity evaluation, channel orders {tops}", native=True, fused=False)

@@ -39,8 +39,11 @@ against 12.4 ms).  Its entry name then ends in a tag of what the compiler makes 
 ``-march=native`` here (:func:`native_tag`), so a cache shared by machines of other
 processors keeps one entry per processor and never loads another's; its results differ
 from a portable build's by rounding (the fused operations round once).
-``MAGLEV_CTRL_NATIVE=0``, or a compiler that does not take the option, builds portable
-code under the plain name.
+A library asked for with ``fused=False`` as well (the irregularity evaluators, whose
+values must equal the NumPy evaluator's) gets the processor's vector instructions but no
+fused operations (``-ffp-contract=off``): the portable build's numbers bit for bit, under
+``<name>_u<tag>``.  ``MAGLEV_CTRL_NATIVE=0``, or a compiler that does not take the
+option, builds portable code under the plain name.
 
 Messages go through :mod:`warnings` (fallbacks, rebuilds) and the ``maglev_ctrl.codegen``
 logger (what is compiled, how long it took, the compiler's output); the caller decides
@@ -75,7 +78,7 @@ except ImportError:  # pragma: no cover
     fcntl = None
 
 __all__ = ["compiler_available", "cache_dir", "compiled", "request", "Build", "meanwhile", "verify_entry",
-           "CompileWarning", "native_tag", "NATIVE_FLAG"]
+           "CompileWarning", "native_tag", "NATIVE_FLAG", "UNFUSED_FLAG"]
 
 log = logging.getLogger("maglev_ctrl.codegen")
 
@@ -83,6 +86,7 @@ OPTIMIZE = "-O2"  # the default optimisation level; request(optimize=...) per li
 CFLAGS = ("-shared", "-fPIC")
 MAX_UNITS = 3  # a large generated file is compiled as at most this many units side by side
 NATIVE_FLAG = "-march=native"  # the option of a request(native=True) library (see the module text)
+UNFUSED_FLAG = "-ffp-contract=off"  # with it: no fused multiply-add, the portable build's numbers bit for bit
 
 
 class CompileWarning(UserWarning):
@@ -234,11 +238,12 @@ def _compile_split(cc: str, src: Path, lib: Path, flags: list[str]) -> subproces
                           capture_output=True, text=True)
 
 
-def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE, native: bool = False) -> None:
+def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE, native: tuple[str, ...] = ()) -> None:
     """Compile the generated ``src`` and store library + metadata in the cache (no CasADi
-    call: this runs in a build thread), for this processor with ``native``.  Raises
-    ``RuntimeError`` with the compiler's first message line when it fails."""
-    flags = [optimize, NATIVE_FLAG] if native else [optimize]
+    call: this runs in a build thread), with the processor options ``native`` (see
+    :func:`request`).  Raises ``RuntimeError`` with the compiler's first message line when
+    it fails."""
+    flags = [optimize, *native]
     so, meta_path, _ = _paths(name)
     try:
         builds = int(json.loads(meta_path.read_text()).get("builds", 0))
@@ -329,7 +334,8 @@ class Build:
     CasADi is never used from two threads at once.  The warnings of the request are issued
     by :meth:`result`, in the caller's thread."""
 
-    def __init__(self, fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE, native: bool = False):
+    def __init__(self, fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE,
+                 native: tuple[str, ...] = ()):
         self.fun, self.name, self.what, self.optimize, self.native = fun, name, what, optimize, native
         self._done: ca.Function | None = None
         self._warnings: list[str] = []
@@ -423,7 +429,8 @@ _PENDING_LOCK = threading.Lock()
 _WRITE_LOCK = threading.Lock()
 
 
-def request(fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE, native: bool = False) -> Build:
+def request(fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE, native: bool = False,
+            fused: bool = True) -> Build:
     """Start obtaining ``fun`` compiled as ``name`` (arguments as for :func:`compiled`) and
     return at once: a verified cache entry is loaded now; otherwise the C source is
     generated now and compiled in a background thread, so that several libraries
@@ -433,15 +440,18 @@ def request(fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZ
     ``optimize`` is the compiler's optimisation option (``"-O1"`` for a library whose
     compile time matters more than a few per cent of its speed); ``native``: compiled for
     this processor, the entry named ``<name>_n<tag>`` (:func:`native_tag`; see the module
-    text), when native code is on."""
+    text), when native code is on; ``fused=False`` then keeps multiplies and adds apart
+    (``-ffp-contract=off``: the same numbers as the portable build, bit for bit, named
+    ``<name>_u<tag>``)."""
     tag = native_tag() if native else None
+    flags: tuple[str, ...] = ()
     if tag is not None:
-        name = f"{name}_n{tag}"
+        name, flags = (f"{name}_n{tag}", (NATIVE_FLAG,)) if fused else (f"{name}_u{tag}", (NATIVE_FLAG, UNFUSED_FLAG))
     with _PENDING_LOCK:
         build = _PENDING.get(name)
         if build is not None:
             return build
-        build = _PENDING[name] = Build(fun, name, what, optimize, tag is not None)
+        build = _PENDING[name] = Build(fun, name, what, optimize, flags)
     try:
         build._start()
     except BaseException:  # e.g. an interrupt while generating: no half-started entry stays
