@@ -17,7 +17,8 @@ Cases (3D vehicle, the parameter files' values):
 * ten vehicles (d_v = 12.1 m, 230 km/h, one 25 m span, ``train_sec53.toml``) against real
   time (target >= 3x);
 * the first run in a fresh process with an empty code cache (target <= 10 s for any
-  layout: the base case, the Sec. 5.3 train, 10 spans, a 3-span continuous FE girder), the
+  layout: the base case, the Sec. 5.3 train, 10 spans, a 3-span continuous FE girder, a mixed layout of simple
+  spans and that girder), the
   number of coupled-step libraries one cache holds after the base case, a k4 sweep, the
   train and the 10-span layout, and the build of the coupled model in a fresh process with
   the code in the cache (target <= 1 s);
@@ -303,6 +304,11 @@ FIRST_RUNS = {  # layout -> the scenario's lines in a fresh process (sc: the sce
     "3-span continuous girder, FE, 60 modes": "sc = load_scenario(overrides={'scenario.layout.units': [{'type': "
                                               "'continuous', 'spans': [25.0, 25.0, 25.0], 'elements_per_span': 40, "
                                               "'n_modes': {'vertical': 20, 'lateral': 20, 'torsion': 20}}]})",
+    # two girder windows of different structure (simple + simple, simple + continuous): two kernels
+    "mixed layout: 25 m and 30 m simple spans, 3-span continuous FE girder": (
+        "sc = load_scenario(overrides={'scenario.layout.units': [{'type': 'simple'}, {'type': 'simple', "
+        "'span_length': 30.0}, {'type': 'continuous', 'spans': [25.0, 25.0, 25.0], 'elements_per_span': 40, "
+        "'n_modes': {'vertical': 20, 'lateral': 20, 'torsion': 20}}]})"),
 }
 _PRELUDE = ("import time, resource; t0 = time.perf_counter()\n"
             "from maglev_ctrl.config.params import models_dir\n"
