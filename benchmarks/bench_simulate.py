@@ -17,10 +17,10 @@ Cases (3D vehicle, the parameter files' values):
 * ten vehicles (d_v = 12.1 m, 230 km/h, one 25 m span, ``train_sec53.toml``) against real
   time (target >= 3x);
 * the first run in a fresh process with an empty code cache (target <= 10 s for any
-  layout: the base case, the Sec. 5.3 train, 10 spans, a 3-span continuous FE girder, a mixed layout of simple
-  spans and that girder), the
-  number of coupled-step libraries one cache holds after the base case, a k4 sweep, the
-  train and the 10-span layout, and the build of the coupled model in a fresh process with
+  layout: the base case, the Sec. 5.3 train, 10 spans, a 3-span continuous FE girder, a
+  mixed layout of simple spans and that girder), the number of coupled-step libraries one
+  cache holds after the base case, a k4 sweep, the train and the 10-span layout, and the
+  build of the coupled model in a fresh process with
   the code in the cache (target <= 1 s);
 * one vehicle over 10 spans at 40 km/h: wall time against simulated time (target
   <= 0.25), cached code;
