@@ -757,7 +757,17 @@ class CoupledModel:
         ``t`` and ``h`` (1 x n), ``U0, Uh, U1`` ((nu*Nv) x n), ``P`` (and with a delay line
         ``W``, (3 (capacity + 2) + 1) x n); outputs ``X_end`` (state after the last step),
         ``Y`` (recorded vehicle outputs) and ``G`` (``[q; q'']`` of the girder), both at the
-        start of each step."""
+        start of each step.  Waits for its compile (:meth:`request_chunk` does not)."""
+        got = self.request_chunk(n_steps, compiled)
+        if isinstance(got, codegen.Build):
+            got = self._chunks[(n_steps, compiled)] = got.result()
+        return got
+
+    def request_chunk(self, n_steps: int, compiled: bool | None = None) -> "ca.Function | codegen.Build":
+        """:meth:`chunk` without waiting: the function, or the :class:`~.codegen.Build` whose
+        compiler runs in the background (``.result()`` gives the function; :meth:`chunk`
+        then returns it too), so that the kernels of several girder windows compile side
+        by side, each while the next one is being built."""
         key = (n_steps, compiled)
         if key in self._chunks:
             return self._chunks[key]
@@ -773,7 +783,7 @@ class CoupledModel:
         want = compiler_available() is not None if compiled is None else compiled
         what = f"{self.model.kind} vehicle ({self.model.magnet} magnet) x {self.n_vehicles}, {self.nm} girder modes" + \
             (f", delay line of {self.n_delay}" if self.n_delay else "")
-        fun = codegen.compiled(acc, name, what, native=True) if want else acc  # for this processor
+        fun = codegen.request(acc, name, what, native=True) if want else acc  # for this processor
         self._chunks[key] = fun
         return fun
 

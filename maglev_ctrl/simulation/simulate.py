@@ -148,8 +148,9 @@ class Simulation:
             cm = coupled_model(self.model, kernel_slots(tl.slots), win.sub, self.p["guideway.torsion_coupling"],
                                self.plan.kernel_outputs, self.plan.delay.capacity if self.plan.delay else 0,
                                vehicle_units=own)
-            out[first] = (win, cm, numpy_call(cm.chunk(CHUNK, self.compiled)))
-        return out
+            cm.request_chunk(CHUNK, self.compiled)  # compiles while the next window's model is built
+            out[first] = (win, cm)
+        return {first: (win, cm, numpy_call(cm.chunk(CHUNK, self.compiled))) for first, (win, cm) in out.items()}
 
     def run(self, on_progress: Callable[[float], None] | None = None) -> SimulationResult:
         """Integrate; ``on_progress(fraction)`` is called as the run advances (raising
