@@ -17,11 +17,11 @@ Cases (3D vehicle, the parameter files' values):
 * ten vehicles (d_v = 12.1 m, 230 km/h, one 25 m span, ``train_sec53.toml``) against real
   time (target >= 3x);
 * the first run in a fresh process with an empty code cache (target <= 10 s for any
-  layout: the base case, the Sec. 5.3 train, 10 spans, a 3-span continuous FE girder, a
-  mixed layout of simple spans and that girder), the number of coupled-step libraries one
-  cache holds after the base case, a k4 sweep, the train and the 10-span layout, and the
-  build of the coupled model in a fresh process with
-  the code in the cache (target <= 1 s);
+  layout: the base case, the Sec. 5.3 train on one span and on 10 spans, one vehicle over
+  10 spans, a 3-span continuous FE girder, a mixed layout of simple spans and that
+  girder), the number of coupled-step libraries one cache holds after the base case, a k4
+  sweep, the train and the 10-span layout, and the build of the coupled model in a fresh
+  process with the code in the cache (target <= 1 s);
 * one vehicle over 10 spans at 40 km/h: wall time against simulated time (target
   <= 0.25), cached code;
 * peak RSS of a fresh process running 10 vehicles over 10 spans, histories in memory and
@@ -304,6 +304,9 @@ FIRST_RUNS = {  # layout -> the scenario's lines in a fresh process (sc: the sce
     "3-span continuous girder, FE, 60 modes": "sc = load_scenario(overrides={'scenario.layout.units': [{'type': "
                                               "'continuous', 'spans': [25.0, 25.0, 25.0], 'elements_per_span': 40, "
                                               "'n_modes': {'vertical': 20, 'lateral': 20, 'torsion': 20}}]})",
+    # the train over many spans: a window of 6 units, each vehicle slot seeing its own 2, 16 slots
+    "Sec. 5.3 train over 10 spans, 230 km/h": "sc = load_scenario(models_dir() / 'train_sec53.toml', overrides={"
+                                              "'scenario.speed_kmh': 230.0, 'scenario.layout.n_spans': 10})",
     # two girder windows of different structure (simple + simple, simple + continuous): two kernels
     "mixed layout: 25 m and 30 m simple spans, 3-span continuous FE girder": (
         "sc = load_scenario(overrides={'scenario.layout.units': [{'type': 'simple'}, {'type': 'simple', "
@@ -377,7 +380,8 @@ def long_run(rep: int) -> None:
             "'result_mb': sum(v.nbytes for v in r.channels.values()) / 2**20}")
     t0 = time.perf_counter()
     rss = child(code)
-    row("10 vehicles, 10 spans, 230 km/h: wall time of the fresh process", time.perf_counter() - t0, "s")
+    row("10 vehicles, 10 spans, 230 km/h: wall time of the fresh process (this run's code cache)",
+        time.perf_counter() - t0, "s")
     row("10 vehicles, 10 spans: stored channels", rss["result_mb"], "MB")
     row("10 vehicles, 10 spans: peak RSS of the process", rss["rss_mb"], "MB", "<= 1024 MB", None,
         rss["rss_mb"] <= 1024)
