@@ -241,10 +241,13 @@ START, END = "<!-- performance-table:start -->", "<!-- performance-table:end -->
 
 def write_readme(path: Path, load0: float, load1: float, sweep: dict | None) -> None:
     """Replace the block between the performance-table markers with this run's rows."""
-    quiet = "quiet" if max(load0, load1) < 1.5 else "shared with other work"
+    # the load at the end holds the benchmark's own last work (first runs' compilers, the
+    # fresh processes of the memory rows): the start says whether the machine was quiet
+    quiet = "quiet" if load0 < 1.5 else "shared with other work"
     lines = [f"Measured by `benchmarks/bench_simulate.py`{' and `benchmarks/bench_sweep.py`' if sweep else ''} on the "
              f"{os.cpu_count()}-core development machine, {quiet} (load average {load0:.1f} at the start, "
-             f"{load1:.1f} at the end); every ratio against a baseline timed in the same run.", "",
+             f"{load1:.1f} at the end with the benchmark's own compilers and processes); every ratio against a "
+             f"baseline timed in the same run.", "",
              "| case | wall | CPU | ratio (wall) | ratio (CPU) | target | wall, CPU |", "|---|---|---|---|---|---|---|"]
     g = lambda v, unit="": "" if v is None else f"{v:.3g}{unit}"  # noqa: E731
     verdict = lambda v: "" if v is None else ("meets" if v else "misses")  # noqa: E731
