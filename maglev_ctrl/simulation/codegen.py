@@ -238,12 +238,12 @@ def _compile_split(cc: str, src: Path, lib: Path, flags: list[str]) -> subproces
                           capture_output=True, text=True)
 
 
-def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE, native: tuple[str, ...] = ()) -> None:
+def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE,
+           processor_flags: tuple[str, ...] = ()) -> None:
     """Compile the generated ``src`` and store library + metadata in the cache (no CasADi
-    call: this runs in a build thread), with the processor options ``native`` (see
-    :func:`request`).  Raises ``RuntimeError`` with the compiler's first message line when
-    it fails."""
-    flags = [optimize, *native]
+    call: this runs in a build thread), with the ``processor_flags`` (see :func:`request`).
+    Raises ``RuntimeError`` with the compiler's first message line when it fails."""
+    flags = [optimize, *processor_flags]
     so, meta_path, _ = _paths(name)
     try:
         builds = int(json.loads(meta_path.read_text()).get("builds", 0))
@@ -335,8 +335,9 @@ class Build:
     by :meth:`result`, in the caller's thread."""
 
     def __init__(self, fun: ca.Function, name: str, what: str = "", optimize: str = OPTIMIZE,
-                 native: tuple[str, ...] = ()):
-        self.fun, self.name, self.what, self.optimize, self.native = fun, name, what, optimize, native
+                 processor_flags: tuple[str, ...] = ()):
+        self.fun, self.name, self.what, self.optimize = fun, name, what, optimize
+        self.processor_flags = processor_flags  # e.g. (NATIVE_FLAG,): see request(native=...)
         self._done: ca.Function | None = None
         self._warnings: list[str] = []
         self._error: Exception | None = None
@@ -389,7 +390,7 @@ class Build:
                     if (now or problem) != "missing":
                         self._warnings.append(f"maglev_ctrl: compiled-code cache entry {so.name} is damaged "
                                               f"({now or problem}); rebuilding it")
-                    _build(src, name, cc, self.what, self.optimize, self.native)
+                    _build(src, name, cc, self.what, self.optimize, self.processor_flags)
         except (RuntimeError, OSError) as exc:
             self._error = exc
         finally:
