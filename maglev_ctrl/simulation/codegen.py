@@ -84,9 +84,14 @@ log = logging.getLogger("maglev_ctrl.codegen")
 
 OPTIMIZE = "-O2"  # the default optimisation level; request(optimize=...) per library
 CFLAGS = ("-shared", "-fPIC")
-MAX_UNITS = 3  # a large generated file is compiled as at most this many units side by side
+MAX_UNITS = 4  # a large generated file is compiled as at most this many units side by side (csplit.Unit)
 NATIVE_FLAG = "-march=native"  # the option of a request(native=True) library (see the module text)
 UNFUSED_FLAG = "-ffp-contract=off"  # with it: no fused multiply-add, the portable build's numbers bit for bit
+# the options of the units of loop code (csplit.Unit.loops: the MX glue) of a split file
+# built at OPTIMIZE: no inlining of the helper loops, and only the loops that vectorise
+# without peeling or versioning (measured: the 16-slot kernel's glue 14.7 -> 4.7 s of gcc
+# time, the kernel within 2 %; plain -O1 made it 14 % slower)
+LOOP_FLAGS = ("-O1", "-ftree-loop-vectorize", "-fvect-cost-model=very-cheap")
 
 
 class CompileWarning(UserWarning):
@@ -165,6 +170,26 @@ def native_tag(cc: str | None = None) -> str | None:
     return _native_tag(cc)
 
 
+@functools.lru_cache(maxsize=8)
+def _accepts(cc: str, flags: tuple[str, ...]) -> bool:
+    """Whether the compiler ``cc`` compiles a tiny file with ``flags``."""
+    try:
+        out = subprocess.run([cc, *flags, "-x", "c", "-c", "-o", os.devnull, "-"], input="int maglev_probe;\n",
+                             capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.SubprocessError):
+        return False
+    return out.returncode == 0
+
+
+def unit_flags(cc: str, flags: list[str], loops: bool) -> list[str]:
+    """The options of one translation unit of a split file built with ``flags`` (the
+    optimisation level first): a unit of loop code built at :data:`OPTIMIZE` gets
+    :data:`LOOP_FLAGS` in place of it when the compiler takes them."""
+    if loops and flags and flags[0] == OPTIMIZE and _accepts(cc, LOOP_FLAGS):
+        return [*LOOP_FLAGS, *flags[1:]]
+    return list(flags)
+
+
 def verify_entry(name: str) -> str | None:
     """Why the cache entry ``name`` cannot be loaded, or None when it can: the library and
     its metadata exist, the size and SHA-256 match, and it was built with this CasADi."""
@@ -225,12 +250,13 @@ def _compile_split(cc: str, src: Path, lib: Path, flags: list[str]) -> subproces
     if parts is None:
         return None
     units = []
-    for k, text in enumerate(parts):
+    for k, part in enumerate(parts):
         unit = src.with_name(f"{src.stem}_unit{k}.c")
-        unit.write_text(text)
+        unit.write_text(part.text)
         units.append(unit)
-    procs = [subprocess.Popen([cc, *flags, "-fPIC", "-c", "-o", str(u.with_suffix(".o")), str(u)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for u in units]
+    procs = [subprocess.Popen([cc, *unit_flags(cc, flags, part.loops), "-fPIC", "-c", "-o", str(u.with_suffix(".o")),
+                               str(u)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for u, part in zip(units, parts)]
     errors = [p.communicate()[1] for p in procs]
     if any(p.returncode for p in procs):
         return subprocess.CompletedProcess(procs[0].args, 1, "", "\n".join(errors))
@@ -253,7 +279,8 @@ def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE,
     log.info("compiling %s with %s ...", what or name, cc)
     t0 = time.perf_counter()
     res = _compile_split(cc, src, lib, flags)
-    if res is None or res.returncode != 0 or not lib.exists():
+    split = res is not None and res.returncode == 0 and lib.exists()
+    if not split:
         if res is not None:
             log.debug("split compile of %s failed, compiling it whole:\n%s", name, res.stderr)
         res = subprocess.run([cc, *flags, *CFLAGS, "-o", str(lib), str(src), "-lm"], capture_output=True,
@@ -265,6 +292,7 @@ def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE,
     log.info("compiled %s in %.1f s", name, time.perf_counter() - t0)
     meta = {"name": name, "library_size": lib.stat().st_size, "library_sha256": _sha256(lib),
             "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": [*flags, *CFLAGS],
+            "loop_units_cflags": unit_flags(cc, flags, True) if split else None,
             "source_sha256": _sha256(src), "builds": builds + 1,
             "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     with _WRITE_LOCK:  # atomic_write reads the process umask by setting it: one writer at a time
