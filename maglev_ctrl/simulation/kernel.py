@@ -31,8 +31,8 @@ Evaluation order inside one RK4 step:
    accelerations without their ``phi q''`` term), the magnet forces and their modal loads;
 3. ``q'' = sum(loads) - 2 zeta omega q' - omega^2 q``;
 4. ``vehicle_rates`` mapped over the vehicles: the sensors' ``phi q''``, ``x' = f(x, u)``
-   (the vehicle's dynamics at the controller entries ``kappa``; at the first stage also
-   the recorded outputs: ``vehicle_rates_rec``).
+   (the vehicle's dynamics at the controller entries ``kappa``) and the inputs it read,
+   from which, at the first stage, ``vehicle_record`` gives the recorded outputs.
 
 Which slots hold a vehicle is runtime data (one ``occupied`` flag per slot, the occupied
 slots first): the step, the right-hand side and the recorder are switches on the number
@@ -381,17 +381,18 @@ class CoupledModel:
         g_acc[iface.in_sen_zdd.tolist()] = acc_s
         return Q, u + g_acc
 
-    def _rates(self, xv, qdd, up, R, D, dsym, record: bool):
-        """``[x' (, v_ctrl) (, y)]`` of one vehicle at one stage (SX) from its inputs ``up``
-        of :meth:`_forces` completed by the sensors' ``phi q''``; ``y`` the recorded outputs."""
+    def _rates(self, xv, qdd, up, R, D, dsym):
+        """``[x' (, v_ctrl), u]`` of one vehicle at one stage (SX) from its inputs ``up`` of
+        :meth:`_forces` completed by the sensors' ``phi q''``: ``u`` the inputs the rates
+        read (with a delay line, the delayed voltages in), from which ``vehicle_record``
+        gives the recorded outputs."""
         uf = up
         if self.nm > 0 and len(self.iface.in_sen_zdd):
             g_acc = ca.SX.zeros(self.nu, 1)
             g_acc[self.iface.in_sen_zdd.tolist()] = self.rows.sensor_acc(R, D, qdd)
             uf = up + g_acc
         ufull, vc = self._delayed_input(xv, uf, dsym)
-        outs = [self.vehicle.rates(xv, ufull)] + ([vc] if dsym else [])
-        return outs + ([self.vehicle.outputs(xv, ufull, self.rec_rows)] if record else [])
+        return [self.vehicle.rates(xv, ufull)] + ([vc] if dsym else []) + [ufull]
 
     def _delay_symbols(self):
         """Inputs of the delayed vehicle functions: buffer, step-start controller voltage,
@@ -446,14 +447,16 @@ class CoupledModel:
         dsym = self._delay_symbols()
         names = ["x", "qdd", "u_part", "R", "D", "kappa"] + ["buf", "v0", "w"][:len(dsym)]
         ins = [xv, qdd, up, R, D, kap] + dsym
-        outs = ["xdot"] + (["v_ctrl"] if dsym else [])
-        self.vehicle_rates = ca.Function("vehicle_rates", ins, self._rates(xv, qdd, up, R, D, dsym, False), names,
-                                         outs, _SX_OPTS)
-        # the recorded outputs are needed at the first stage of a step only
-        self.vehicle_rates_rec = ca.Function("vehicle_rates_rec", ins, self._rates(xv, qdd, up, R, D, dsym, True),
-                                             names, outs + ["y"], _SX_OPTS)
+        outs = ["xdot"] + (["v_ctrl"] if dsym else []) + ["u"]
+        self.vehicle_rates = ca.Function("vehicle_rates", ins, self._rates(xv, qdd, up, R, D, dsym), names, outs,
+                                         _SX_OPTS)
+        # the recorded outputs, needed at the first stage of a step only, from the inputs
+        # the rates read (one function apart: the rates are compiled once, not twice)
+        uu = ca.SX.sym("u", nu)
+        y = self.vehicle.outputs(xv, uu, self.rec_rows)
+        self.vehicle_record = ca.Function("vehicle_record", [xv, uu, kap], [y], ["x", "u", "kappa"], ["y"], _SX_OPTS)
         for fun in (self.vehicle_kinematics, self.vehicle_span, self.vehicle_forces, self.vehicle_rates,
-                    self.vehicle_rates_rec):
+                    self.vehicle_record):
             if fun.has_free():
                 raise RuntimeError(f"internal error: {fun.name()} has free variables")
         self._build_coupled()
@@ -562,10 +565,9 @@ class CoupledModel:
             v0 = ca.MX.zeros(self.model.n_loops, n) if v0 is None else v0
             w = ca.DM(np.eye(self.n_delay + 2)[:, 0]) if w is None else w  # the undelayed loop
             extra = [Bv, v0, w]
-        fun = "vehicle_rates_rec" if record else "vehicle_rates"
-        outs = self._per_slot(ctx, fun, Xv, gather(qddm), Upart, R, D, kap, *extra)
-        outs = outs if isinstance(outs, (list, tuple)) else [outs]
-        return outs[0], qddm, (outs[-1] if record else None), (outs[1] if self.n_delay else None)
+        outs = self._per_slot(ctx, "vehicle_rates", Xv, gather(qddm), Upart, R, D, kap, *extra)
+        Y = self._per_slot(ctx, "vehicle_record", Xv, outs[-1], kap) if record else None
+        return outs[0], qddm, Y, (outs[1] if self.n_delay else None)
 
     def _rhs_case(self, n: int, X, t, t_on, U, P, v0=None, w=None, record: bool = False):
         """The coupled right-hand side with ``n`` occupied slots: ``(Xdot, Y, G, v_ctrl)``
