@@ -230,8 +230,8 @@ class CoupledModel:
     * ``step(X, t, h, U0, Uh, U1, P) -> (Xn, Y, G)`` one RK4 step of length h (``U`` at t,
       t+h/2, t+h), recording at the start of the step (``G = [q; q'']``); a step with
       ``h = 0`` leaves the state unchanged, which pads a chunk to its compiled length;
-    * ``chunk(n)`` the step chained n times with ``mapaccum`` (in blocks of
-      :data:`STEP_BLOCK` steps that pass their rows on), compiled when a C compiler exists
+    * ``chunk(n)`` the step chained n times (blocks of :data:`STEP_BLOCK` steps that pass
+      their rows on, called one after another), compiled when a C compiler exists
       (cached on disk by a hash of the model), otherwise run by CasADi's VM.
 
     The vehicle is ``model`` as a :class:`VehicleFunction` (linear or nonlinear magnet).
@@ -270,8 +270,11 @@ class CoupledModel:
         self.vehicle = VehicleFunction(model, open_loops=self.n_delay > 0)
         nS = modes.n_units
         # the runtime parameter vector: name and length of each block
-        self._p_blocks = [("V", 1), ("X0", self.n_vehicles), ("start", nS), ("length", nS), ("H_g", nS),
-                          ("shape_data", sum(modes.data_sizes)), ("omega", self.nm), ("zeta", self.nm)]
+        # the girder data every slot reads (gp: V, start, length, H_g, shape_data) come first,
+        # so that the kernel reads them in place, a slice of P (large tabulated shapes too)
+        self._p_blocks = [("V", 1), ("start", nS), ("length", nS), ("H_g", nS), ("shape_data", sum(modes.data_sizes)),
+                          ("X0", self.n_vehicles), ("omega", self.nm), ("zeta", self.nm)]
+        self.n_gp = sum(n for _, n in self._p_blocks[:5])
         if vehicle_units is not None:
             self._p_blocks.append(("select", self.n_vehicles * vehicle_units * nS))
         self._p_blocks.append(("kappa", model.n_kappa))  # the controller entries, one set for every vehicle
@@ -324,7 +327,8 @@ class CoupledModel:
             raise ValueError(f"parameter occupied: {list(occupied)}, expected 0 or 1 per slot, the occupied "
                              f"slots first")
         modal = dict(modal, select=[] if select is None else select, kappa=self.model.kappa, occupied=occupied)
-        vals = {"V": [speed], "X0": list(X0), **{k: list(np.reshape(modal[k], -1)) for k, _ in self._p_blocks[2:]}}
+        vals = {"V": [speed], "X0": list(X0),
+                **{k: list(np.reshape(modal[k], -1)) for k, _ in self._p_blocks if k not in ("V", "X0")}}
         out = []
         for name, n in self._p_blocks:
             v = vals[name]
@@ -517,7 +521,7 @@ class CoupledModel:
             pass
         elif self.vehicle_units is None:  # every slot sees every mode
             gather, scatter = (lambda v: v), ca.sum2
-            gpv = ca.vertcat(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
+            gpv = P[:self.n_gp]  # [V; start; length; H_g; shape_data], read in place
         else:  # each slot sees its own units (runtime selection)
             J = self.vehicle_units
             maps = SlotMaps(self.modes, J, n, pp["select"][:n * J * self.modes.n_units])
@@ -748,12 +752,13 @@ class CoupledModel:
         structure), the steps per block of a chunk, the CasADi version and the platform."""
         if not hasattr(self, "_hash"):
             h = hashlib.sha256(self.step.serialize().encode())
-            h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}|block {STEP_BLOCK}".encode())
+            h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}|block {STEP_BLOCK}|chain"
+                     .encode())
             self._hash = h.hexdigest()[:20]
         return self._hash
 
     def chunk(self, n_steps: int, compiled: bool | None = None) -> ca.Function:
-        """``n_steps`` RK4 steps chained by ``mapaccum`` (blocks of :data:`STEP_BLOCK`
+        """``n_steps`` RK4 steps chained (blocks of :data:`STEP_BLOCK`
         steps, or of the largest power of two below it that divides ``n_steps``, in which
         each step starts from the rows its predecessor ended with): inputs ``X`` (initial state),
         ``t`` and ``h`` (1 x n), ``U0, Uh, U1`` ((nu*Nv) x n), ``P`` (and with a delay line
@@ -776,12 +781,19 @@ class CoupledModel:
         name = f"maglev_{self.model_hash()}_{n_steps}"
         n_block = next(b for b in (STEP_BLOCK, 4, 2, 1) if n_steps % b == 0)
         block = self.step if n_block == 1 else self._build_step(n_block)
-        accum = block.mapaccum(name + "_steps", n_steps // n_block, [0], [0])
         ins = [ca.MX.sym(n, *self.step.size_in(i)) if i in (0, 6) else
                ca.MX.sym(n, self.step.size_in(i)[0], n_steps)
                for i, n in enumerate(self.step.name_in())]
-        Xs, Ys, Gs = accum(*ins)
-        acc = ca.Function(name, ins, [Xs[:, -1], Ys, Gs], self.step.name_in(), ["X_end", "Y", "G"])
+        # the blocks one after another, each reading its columns of t, h, U (and W) and the
+        # runtime parameters P in place (a mapaccum would copy P for every block: with the
+        # splines of tabulated modes as runtime data, 16 x 115681 values per call)
+        X, Ys, Gs = ins[0], [], []
+        for b in range(n_steps // n_block):
+            cols = slice(b * n_block, (b + 1) * n_block)
+            X, Y, G = block(*[v if i in (0, 6) else v[:, cols] for i, v in enumerate([X, *ins[1:]])])
+            Ys.append(Y)
+            Gs.append(G)
+        acc = ca.Function(name, ins, [X, ca.horzcat(*Ys), ca.horzcat(*Gs)], self.step.name_in(), ["X_end", "Y", "G"])
         want = compiler_available() is not None if compiled is None else compiled
         what = f"{self.model.kind} vehicle ({self.model.magnet} magnet) x {self.n_vehicles}, {self.nm} girder modes" + \
             (f", delay line of {self.n_delay}" if self.n_delay else "")
