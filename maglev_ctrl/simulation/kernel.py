@@ -211,6 +211,7 @@ class DelayLine:
 
 
 # --------------------------------------------------------------------------- coupled model
+SHARED_MIN = 1024  # values of an argument all vehicle slots share above which it is not repeated per slot
 STEP_BLOCK = 8  # steps per block of a compiled chunk (consecutive steps share the rows at their common time)
 
 
@@ -530,8 +531,15 @@ class CoupledModel:
         return {"pp": pp, "gp": gpv, "gather": gather, "scatter": scatter, "n": n}
 
     def _per_slot(self, ctx: dict, name: str, *args):
-        """The per-vehicle function ``name`` mapped over the context's occupied slots."""
-        return getattr(self, name).map(ctx["n"], "serial")(*args)
+        """The per-vehicle function ``name`` mapped over the context's occupied slots; a
+        large argument of one column (the girder data every slot shares, with the splines
+        of tabulated modes as runtime data: 115685 values for a 3-span FE girder) is passed
+        to every slot as it is instead of being repeated per slot (a small one is repeated,
+        by the plain map, as before)."""
+        n = ctx["n"]
+        shared = [n > 1 and a.size2() == 1 and a.numel() > SHARED_MIN for a in args]
+        fun = getattr(self, name)
+        return (fun.map(n, shared, [False] * fun.n_out()) if any(shared) else fun.map(n, "serial"))(*args)
 
     def _rows_at(self, ctx: dict, t):
         """The occupied slots' rows (:class:`RailRows`) at time ``t`` (no columns without any)."""
