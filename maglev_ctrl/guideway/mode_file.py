@@ -267,8 +267,9 @@ class TabulatedModes:
     empty, :meth:`structure_key` holds their hash: one build per table); True passes them
     as runtime data (one build per structure, shared by every table of the same grid and
     mode list).  The evaluation is the same; the kernel reads its runtime parameters in
-    place, and the constants are still the faster choice by about 10 % (the 3-span
-    continuous girder of 60 modes: its kernel calls 100-102 against 89-92 ms per run).
+    place, and the constants are still the faster choice by 10-20 % (the 3-span continuous
+    girder of 60 modes, its kernel calls per run: one vehicle 100-102 against 89-92 ms, the
+    Sec. 5.3 train 1248-1286 against 1058-1072 ms).
     """
 
     name: str
