@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from maglev_ctrl.simulation.kernel import GroundSolver
+from maglev_ctrl.simulation.kernel import GroundSolver, RailRows, rail_terms
 from maglev_ctrl.guideway.girder import point_load_static_response
 from maglev_ctrl.config.params import ParameterError, default_params
 from maglev_ctrl.simulation.results import SimulationResult
@@ -121,6 +121,40 @@ def test_one_kinematic_map_for_gaps_and_loads(short):
     Cf = sim.model.C[list(f.out_force_z) + list(f.out_force_y)]
     assert np.abs(G).max() > 1e-3 and np.abs(dQdx).max() > 0  # mass-normalised shapes: phi ~ sqrt(2 / (m L))
     np.testing.assert_allclose(dQdx, G.T @ Cf, atol=1e-9 * np.abs(dQdx).max())
+
+
+@pytest.mark.parametrize("coupling", ["consistent", "paper"])
+def test_block_products_are_the_straight_rail_map(short, coupling):
+    """The compiled kernel's rail motion and modal loads, from the dense blocks of the rows
+    (one product function per block shape, shared by the units and families of that shape),
+    equal the straight composition the coupled analysis reads (``rail_terms``: the unrolled
+    products, the load maps transposed) to rounding, on two spans with the vehicle over the
+    support between them (both units loaded), for both torsion couplings."""
+    sim = Simulation(short.scenario(**{"irregularity.grade": "none", "layout.n_spans": 2}),
+                     default_params().with_overrides({"guideway.torsion_coupling": coupling}))
+    cm, f, m = sim.coupled_model(), sim.iface, sim.model
+    assert cm.vmodes.n_units == 2
+    per_unit = [sorted((len(b[3]), b[1] - b[0]) for b in cm.blocks if b[2] == u) for u in (0, 1)]
+    assert per_unit[0] == per_unit[1] and len(per_unit[0]) == 3  # vertical, lateral, torsion: alike per unit
+    assert sum(len(b[3]) * (b[1] - b[0]) for b in cm.blocks) == cm.vehicle_kinematics.sparsity_out(0).nnz()
+    rng = np.random.default_rng(3)
+    x, q, qd = rng.normal(0, 1e-3, cm.nx), rng.normal(0, 1e-3, cm.nm), rng.normal(0, 1e-2, cm.nm)
+    V, x_at = 70.0, float(sim.layout.span_starts[1]) + 0.4
+    modal = sim.modal_parameters
+    Q, u = (np.array(v).ravel() for v in cm.vehicle_loads(x, x_at, x_at, q, qd, np.zeros(cm.nu),
+                                                          cm.girder_parameters(V, modal)))
+    prm = {k: ca.DM(np.reshape(modal[k], -1)) for k in ("start", "length", "H_g", "shape_data")}
+    rz_m, ry_m, rz_s, rzd_s, acc_s, load_z, load_y = (np.array(ca.DM(e)) for e in rail_terms(
+        f, cm.vmodes, coupling, V, x_at, x_at, ca.DM(q), ca.DM(qd), ca.DM.zeros(cm.nm), prm))
+    for rows, ref in ((f.in_mag_z, rz_m), (f.in_mag_y, ry_m), (f.in_sen_z, rz_s), (f.in_sen_zd, rzd_s),
+                      (f.in_sen_zdd, acc_s)):
+        assert np.abs(ref).max() > 0
+        np.testing.assert_allclose(u[list(rows)], ref.ravel(), rtol=1e-12, atol=1e-14 * np.abs(ref).max())
+    F = m.C @ x + m.D @ u
+    Fz, Fy = f.magnet_weight + F[list(f.out_force_z)], F[list(f.out_force_y)]
+    ref = load_z.T @ Fz + load_y.T @ Fy
+    np.testing.assert_allclose(Q, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+    assert isinstance(cm.rows, RailRows)
 
 
 # --------------------------------------------------------------------------- convergence

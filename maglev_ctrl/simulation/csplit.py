@@ -2,8 +2,8 @@
 
 gcc compiles one translation unit on one core, and the generated coupled step is one file
 whose time goes into a few long straight-line functions (for one vehicle on a 2-unit
-window of 60 modes: ``vehicle_forces`` 10.8 thousand lines, ``vehicle_kinematics`` 6.7
-thousand, of 31.6 thousand). :func:`split_source` moves whole functions into further
+window of 60 modes: ``vehicle_kinematics`` 6.7 thousand lines, the vehicle's rates 2.8
+thousand). :func:`split_source` moves whole functions into further
 units so that each core compiles a share; the code of every function is unchanged (its
 ``static`` dropped so that the units can call each other), so with the same options the
 library computes the same numbers bit for bit (no ``-ffast-math``: gcc does not

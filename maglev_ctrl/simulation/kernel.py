@@ -28,7 +28,10 @@ Evaluation order inside one RK4 step:
    magnet and sensor, the *rows* of :class:`RailRows` (they depend on the position only);
 2. at every stage, ``vehicle_forces`` mapped over the vehicles: from the rows and
    ``q, q'`` the rail displacement/velocity at every point, the vehicle inputs (the sensor
-   accelerations without their ``phi q''`` term), the magnet forces and their modal loads;
+   accelerations without their ``phi q''`` term), the magnet forces and their modal loads
+   (the products of the rows with ``q``, ``q'`` and the loads' transposed products are
+   dense blocks, one straight-line function per block shape that every unit and family
+   of that shape calls: :meth:`RailRows.dense_blocks`);
 3. ``q'' = sum(loads) - 2 zeta omega q' - omega^2 q``;
 4. ``vehicle_rates`` mapped over the vehicles: the sensors' ``phi q''``, ``x' = f(x, u)``
    (the vehicle's dynamics at the controller entries ``kappa``) and the inputs it read,
@@ -360,16 +363,15 @@ class CoupledModel:
         return res
 
     # ------------------------------------------------------------ symbolic build
-    def _forces(self, xv, q, qd, ui, R, D):
-        """``(Q, u)`` of one vehicle at one stage (SX): its modal loads and its inputs, the
-        sensor accelerations without their ``phi q''`` term, from the rows ``R``
-        and span data ``D`` (:class:`RailRows`); the magnet forces read the inputs without
-        sensor accelerations.
-        On a rigid track ``Q`` is empty and ``u`` the irregularity."""
-        if self.nm == 0:
-            return ca.SX(0, 1), ca.SX(ui)
+    def _forces(self, xv, Pq, Pqd, ui, D):
+        """``(G, u)`` of one vehicle at one stage (SX): the sensitivities of its modal loads
+        to the block products ``Pq`` (:meth:`RailRows.block_loads` makes the loads of them)
+        and its inputs, the sensor accelerations without their ``phi q''`` term, from the
+        block products ``Pq``, ``Pqd`` of ``q``, ``q'`` (symbols) and the span data ``D``
+        (:class:`RailRows`); the magnet forces read the inputs without sensor accelerations."""
         iface, vf, rows = self.iface, self.vehicle, self.rows
-        rz_m, ry_m, rz_s, rzd_s, acc_s, rzd_m = rows.motion(R, D, q, qd)
+        Sq, Sqd = rows.scatter(Pq, self.blocks), rows.scatter(Pqd, self.blocks)
+        rz_m, ry_m, rz_s, rzd_s, acc_s, rzd_m = rows.motion_of(D, Sq, Sqd)
         g_disp = ca.SX.zeros(self.nu, 1)
         g_disp[iface.in_mag_z.tolist()] = rz_m
         g_disp[iface.in_sen_z.tolist()] = rz_s
@@ -381,20 +383,20 @@ class CoupledModel:
         u = ui + g_disp
         Fz = vf.outputs(xv, u, iface.out_force_z, ca.DM(iface.magnet_weight))  # the weight rides on the girder
         Fy = vf.outputs(xv, u, iface.out_force_y) if iface.lateral else None
-        Q = rows.loads(R, D, q, Fz, Fy, (rz_m, ry_m))
+        G = rows.load_sensitivities(D, Pq, Sq, Fz, Fy, (rz_m, ry_m))
         g_acc = ca.SX.zeros(self.nu, 1)
         g_acc[iface.in_sen_zdd.tolist()] = acc_s
-        return Q, u + g_acc
+        return G, u + g_acc
 
-    def _rates(self, xv, qdd, up, R, D, dsym):
+    def _rates(self, xv, Pqdd, up, D, dsym):
         """``[x' (, v_ctrl), u]`` of one vehicle at one stage (SX) from its inputs ``up`` of
-        :meth:`_forces` completed by the sensors' ``phi q''``: ``u`` the inputs the rates
-        read (with a delay line, the delayed voltages in), from which ``vehicle_record``
-        gives the recorded outputs."""
+        :meth:`_forces` completed by the sensors' ``phi q''`` (from the block products
+        ``Pqdd`` of ``q''``): ``u`` the inputs the rates read (with a delay line, the
+        delayed voltages in), from which ``vehicle_record`` gives the recorded outputs."""
         uf = up
         if self.nm > 0 and len(self.iface.in_sen_zdd):
             g_acc = ca.SX.zeros(self.nu, 1)
-            g_acc[self.iface.in_sen_zdd.tolist()] = self.rows.sensor_acc(R, D, qdd)
+            g_acc[self.iface.in_sen_zdd.tolist()] = self.rows.sensor_acc_of(D, self.rows.scatter(Pqdd, self.blocks))
             uf = up + g_acc
         ufull, vc = self._delayed_input(xv, uf, dsym)
         return [self.vehicle.rates(xv, ufull)] + ([vc] if dsym else []) + [ufull]
@@ -431,7 +433,6 @@ class CoupledModel:
         xv = ca.SX.sym("x", nx)
         Xc = ca.SX.sym("Xc")
         Xon = ca.SX.sym("Xc_on")  # position at which "on a span" is decided (mid-step)
-        q, qd, qdd = ca.SX.sym("q", nm), ca.SX.sym("qd", nm), ca.SX.sym("qdd", nm)
         ui = ca.SX.sym("u_irr", nu)
         V = ca.SX.sym("V")
         prm = {"start": ca.SX.sym("start", nS), "length": ca.SX.sym("length", nS), "H_g": ca.SX.sym("H_g", nS),
@@ -444,27 +445,69 @@ class CoupledModel:
         data = self.rows.span_data(V, Xon, prm) if nm > 0 else ca.SX(0, 1)
         self.vehicle_kinematics = ca.Function("vehicle_kinematics", [Xc, gp], [rows], ["Xc", "gp"], ["R"], _SX_OPTS)
         self.vehicle_span = ca.Function("vehicle_span", [Xon, gp], [data], ["Xc_on", "gp"], ["D"], _SX_OPTS)
-        R, D = ca.SX.sym("R", rows.sparsity()), ca.SX.sym("D", data.numel())
         kap = self.vehicle.kappa
-        self.vehicle_forces = ca.Function("vehicle_forces", [xv, q, qd, ui, R, D, kap], list(self._forces(
-            xv, q, qd, ui, R, D)), ["x", "q", "qd", "u_irr", "R", "D", "kappa"], ["Q", "u_part"], _SX_OPTS)
-        up = ca.SX.sym("u_part", nu)
-        dsym = self._delay_symbols()
-        names = ["x", "qdd", "u_part", "R", "D", "kappa"] + ["buf", "v0", "w"][:len(dsym)]
-        ins = [xv, qdd, up, R, D, kap] + dsym
-        outs = ["xdot"] + (["v_ctrl"] if dsym else []) + ["u"]
-        self.vehicle_rates = ca.Function("vehicle_rates", ins, self._rates(xv, qdd, up, R, D, dsym), names, outs,
-                                         _SX_OPTS)
+        self._stage_functions(xv, ui, rows.sparsity(), ca.SX.sym("D", data.numel()), kap)
         # the recorded outputs, needed at the first stage of a step only, from the inputs
         # the rates read (one function apart: the rates are compiled once, not twice)
         uu = ca.SX.sym("u", nu)
         y = self.vehicle.outputs(xv, uu, self.rec_rows)
         self.vehicle_record = ca.Function("vehicle_record", [xv, uu, kap], [y], ["x", "u", "kappa"], ["y"], _SX_OPTS)
         for fun in (self.vehicle_kinematics, self.vehicle_span, self.vehicle_forces, self.vehicle_rates,
-                    self.vehicle_record):
+                    self.vehicle_record, *self._cores):
             if fun.has_free():
                 raise RuntimeError(f"internal error: {fun.name()} has free variables")
         self._build_coupled()
+
+    def _stage_functions(self, xv, ui, sp: ca.Sparsity, D, kap) -> None:
+        """``vehicle_forces`` and ``vehicle_rates``: their SX cores (:meth:`_forces`,
+        :meth:`_rates`) read the rows through the products of their dense blocks
+        (:meth:`RailRows.dense_blocks`) with ``q``, ``q'`` and ``q''`` at the rows they use,
+        computed around them in MX by one straight-line product function per block shape
+        (:meth:`RailRows.product_function`), which every unit and family of that shape
+        shares: unrolled per nonzero inside ``vehicle_forces``, the products' code grew
+        with the modes a vehicle sees (10.8 thousand lines for 60 modes); the loads are the
+        transposed products at the magnets' rows."""
+        nu, nm = self.nu, self.vmodes.n_modes
+        self.blocks = blocks = self.rows.dense_blocks(sp) if nm else []
+        npb = sum(len(b[3]) for b in blocks)
+        Pq, Pqd, Pqdd = (ca.SX.sym(n, npb) for n in ("Pq", "Pqd", "Pqdd"))
+        up, dsym = ca.SX.sym("u_part", nu), self._delay_symbols()
+        dnames = ["buf", "v0", "w"][:len(dsym)]
+        G, u_f = self._forces(xv, Pq, Pqd, ui, D) if nm else (ca.SX(0, 1), ui)
+        rates = self._rates(xv, Pqdd, up, D, dsym)
+        # the rows each product is needed at (the others are never read), the loads' rows
+        used = [ca.which_depends(ca.vertcat(G, u_f), Pq, 1, False), ca.which_depends(ca.vertcat(G, u_f), Pqd, 1, False),
+                ca.which_depends(ca.vertcat(*rates), Pqdd, 1, False), [not G[i].is_zero() for i in range(npb)]]
+        Pu = [ca.SX.sym(n, sum(f)) for n, f in zip(("Pq", "Pqd", "Pqdd"), used)]
+        full = []
+        for P, f in zip(Pu, used):
+            e, i = ca.SX.zeros(npb), 0
+            for r in np.flatnonzero(f):
+                e[int(r)], i = P[i], i + 1
+            full.append(e)
+        G, u_f, *rates = ca.substitute([G[np.flatnonzero(used[3]).tolist()], u_f, *rates], [Pq, Pqd, Pqdd], full)
+        rates_core = ca.Function("vehicle_rates_core", [xv, Pu[2], up, D, kap] + dsym, rates,
+                                 ["x", "Pqdd", "u_part", "D", "kappa"] + dnames,
+                                 ["xdot"] + (["v_ctrl"] if dsym else []) + ["u"], _SX_OPTS)
+        sym, rows = ca.MX.sym, self.rows
+        x, q, qd, qdd, U, R = sym("x", self.nx), sym("q", nm), sym("qd", nm), sym("qdd", nm), sym("u_irr", nu), \
+            sym("R", sp)
+        Dm, K, UP, ds = sym("D", D.numel()), sym("kappa", kap.numel()), sym("u_part", nu), \
+            [sym(n, a.sparsity()) for n, a in zip(dnames, dsym)]
+        if nm:
+            forces_core = ca.Function("vehicle_forces_core", [xv, Pu[0], Pu[1], ui, D, kap], [G, u_f],
+                                      ["x", "Pq", "Pqd", "u_irr", "D", "kappa"], ["G", "u_part"], _SX_OPTS)
+            Gm, u_part = forces_core(x, rows.block_products(R, blocks, q, used[0]),
+                                     rows.block_products(R, blocks, qd, used[1]), U, Dm, K)
+            Q, Pdd = rows.block_loads(R, blocks, Gm, used[3]), rows.block_products(R, blocks, qdd, used[2])
+        else:  # on a rigid track: no loads, the irregularity is the input
+            Q, u_part, Pdd = ca.MX(0, 1), U, ca.MX(0, 1)
+        self._cores = [rates_core] + ([forces_core] if nm else [])
+        self.vehicle_forces = ca.Function("vehicle_forces", [x, q, qd, U, R, Dm, K], [Q, u_part],
+                                          ["x", "q", "qd", "u_irr", "R", "D", "kappa"], ["Q", "u_part"])
+        self.vehicle_rates = ca.Function("vehicle_rates", [x, qdd, UP, R, Dm, K] + ds,
+                                         rates_core(x, Pdd, UP, Dm, K, *ds), ["x", "qdd", "u_part", "R", "D", "kappa"]
+                                         + dnames, rates_core.name_out())
 
     @property
     def vehicle_loads_k(self) -> ca.Function:
@@ -474,10 +517,10 @@ class CoupledModel:
         the rows, the span data and the forces of one stage in one function."""
         if not hasattr(self, "_vehicle_loads_k"):
             names = ["x", "q", "qd", "u_irr"]
-            ins = [ca.SX.sym(n, *self.vehicle_forces.size_in(i)) for i, n in enumerate(names)]
-            Xc, Xon = ca.SX.sym("Xc"), ca.SX.sym("Xc_on")
-            gp = ca.SX.sym("gp", *self.vehicle_kinematics.size_in(1))
-            kap = ca.SX.sym("kappa", *self.vehicle_forces.size_in(6))
+            ins = [ca.MX.sym(n, *self.vehicle_forces.size_in(i)) for i, n in enumerate(names)]
+            Xc, Xon = ca.MX.sym("Xc"), ca.MX.sym("Xc_on")
+            gp = ca.MX.sym("gp", *self.vehicle_kinematics.size_in(1))
+            kap = ca.MX.sym("kappa", *self.vehicle_forces.size_in(6))
             out = self.vehicle_forces(*ins, self.vehicle_kinematics(Xc, gp), self.vehicle_span(Xon, gp), kap)
             x, q, qd, ui = ins
             self._vehicle_loads_k = ca.Function("vehicle_loads", [x, Xc, Xon, q, qd, ui, gp, kap], list(out),
@@ -810,6 +853,9 @@ class CoupledModel:
         return fun
 
 
+_PRODUCTS: dict = {}  # (rows, columns, transposed) -> RailRows.product_function
+
+
 class RailRows:
     """The kinematic rows of one vehicle on girder modes, split by what they depend on.
 
@@ -822,14 +868,17 @@ class RailRows:
     *span data* ``D`` of :meth:`span_data`: the speed, the units' ``H_g`` and the span
     locator of every distinct point on every unit, decided at ``Xon``.
 
-    Every stage computes the products (:meth:`motion`, :meth:`sensor_acc`, :meth:`loads`):
-    each unit's section motion at each distinct point (e.g. ``on (w q)`` over the unit's
-    modes, ``V on (w' q)``), then the rail motion of every point by
-    :func:`~maglev_ctrl.guideway.modal.rail_maps` applied to those (the map is linear; its
-    columns are then units, ``H_g`` the unit's).  The modal loads ``Q = Z^T F_z + Y^T F_y``
-    (Eq. 33) are the exact transpose of the same computation (reverse-mode differentiation
-    of ``F . r(q)`` in ``q``).  With ``torsion_coupling = "paper"`` the rail motion leaves
-    the twist out and the loads keep it (Eq. 32a)."""
+    Every stage computes the products of the rows with ``q`` and ``q'`` unit by unit
+    (:meth:`products`; in the compiled kernel from the dense blocks of :meth:`dense_blocks`)
+    and from them (:meth:`motion_of`, :meth:`sensor_acc_of`) each unit's section motion at
+    each distinct point (e.g. ``on (w q)`` over the unit's modes, ``V on (w' q)``), then the
+    rail motion of every point by :func:`~maglev_ctrl.guideway.modal.rail_maps` applied to
+    those (the map is linear; its columns are then units, ``H_g`` the unit's).  The modal
+    loads ``Q = Z^T F_z + Y^T F_y`` (Eq. 33) are the exact transpose of the same
+    computation (:meth:`load_sensitivities`: reverse-mode differentiation of ``F . r`` in
+    the products of ``q``, then the transposed products of :meth:`block_loads`).  With
+    ``torsion_coupling = "paper"`` the rail motion leaves the twist out and the loads keep
+    it (Eq. 32a)."""
 
     def __init__(self, iface, modes: ModalModel, torsion_coupling: str):
         self.modes = modes
@@ -893,65 +942,168 @@ class RailRows:
         """One block of the packed rows (None when the rows leave it out)."""
         return R[self._at[name], :] if name in self._at else None
 
-    # ------------------------------------------------------------ per stage
-    def _sections(self, R, D, pts: str, comp: str, terms):
-        """Per point of ``pts`` (rows, each point of the interface) and unit (columns) the
-        section motion ``on sum_o c_o V^o R_o v_o`` of component ``comp`` over the ``(order,
-        vector[, factor c])`` entries of ``terms``; None when the rows hold no such block."""
-        V, _, on = self._unpack(D)
-        cols, any_block = [], False
+    # ------------------------------------------------------------ products with the modes
+    def products(self, R, v):
+        """The rows times a modal vector, unit by unit: ``S[:, u] = R[:, modes of u] v[modes
+        of u]`` (n_rows x n_units); every section motion of a stage is a combination of the
+        products of ``q`` and ``q'`` (and, for the sensors' ``phi q''``, of ``q''``)."""
+        return ca.horzcat(*[ca.mtimes(R[:, iu], v[iu]) for iu in self.units])
+
+    def dense_blocks(self, sp: ca.Sparsity) -> list[tuple[int, int, int, tuple[int, ...], int]]:
+        """The nonzeros of packed rows of sparsity ``sp`` as dense blocks: runs of consecutive
+        modes of one unit with the same nonzero rows (a family's modes on a unit: its
+        shapes at the points it moves), ``(first mode, end mode, unit, rows, offset)`` in mode
+        order; block ``b`` is the column-major ``len(rows) x (end - first)`` matrix at
+        ``offset`` of the nonzeros (a mode with no nonzero row is in no block)."""
+        unit_of = np.empty(sp.size2(), int)
         for u, iu in enumerate(self.units):
-            acc = ca.SX(len(self.x[pts]), 1)
-            for o, v, *c in terms:
-                M = self.block(R, f"{pts}{comp}{o}")
-                if M is not None:
-                    any_block = True
-                    term = ca.mtimes(M[:, iu], v[iu])
+            unit_of[iu] = u
+        ci, ri, out = sp.colind(), sp.row(), []
+        for m in range(sp.size2()):
+            rows = tuple(ri[ci[m]:ci[m + 1]])
+            if not rows:
+                continue
+            if out and out[-1][1] == m and out[-1][2] == unit_of[m] and out[-1][3] == rows:
+                out[-1][1] = m + 1
+            else:
+                out.append([m, m + 1, int(unit_of[m]), rows, ci[m]])
+        return [tuple(b) for b in out]
+
+    def _dense(self, R, block):
+        first, end, _, rows, offset = block
+        return ca.reshape(R.nz[offset:offset + len(rows) * (end - first)], len(rows), end - first)
+
+    @staticmethod
+    def product_function(k: int, n: int, rows: tuple[int, ...], transposed: bool = False) -> ca.Function:
+        """``(A (k x n), v) -> A[rows, :] v`` (``A[rows, :]^T v`` when ``transposed``, ``v``
+        then one value per row of ``rows``) as straight-line code (SX), one function per
+        shape and rows: the blocks of every unit and family alike call the same one."""
+        key = (k, n, rows, transposed)
+        if key not in _PRODUCTS:
+            A = ca.SX.sym("A", k, n)
+            v = ca.SX.sym("v", len(rows) if transposed else n)
+            M = A[list(rows), :]
+            name = f"dense_{'t' * transposed}product_{k}x{n}_{len(_PRODUCTS)}"
+            _PRODUCTS[key] = ca.Function(name, [A, v], [ca.mtimes(M.T if transposed else M, v)], ["A", "v"], ["Av"],
+                                         _SX_OPTS)
+        return _PRODUCTS[key]
+
+    @staticmethod
+    def _rows_used(blocks, used):
+        """Per block, the rows (within it) whose entry of the stacked products is ``used``."""
+        out, i = [], 0
+        for b in blocks:
+            k = len(b[3])
+            out.append(tuple(r for r in range(k) if used[i + r]))
+            i += k
+        return out
+
+    def block_products(self, R, blocks, v, used):
+        """The products of ``v`` with the dense blocks of ``R`` (MX: a call of
+        :meth:`product_function` each) at the entries ``used`` (a flag per stacked row of
+        the blocks), stacked: :meth:`scatter` makes :meth:`products` of them."""
+        parts = [self.product_function(len(b[3]), b[1] - b[0], rows)(self._dense(R, b), v[b[0]:b[1]])
+                 for b, rows in zip(blocks, self._rows_used(blocks, used)) if rows]
+        return ca.vertcat(*parts) if parts else ca.MX(0, 1)
+
+    def scatter(self, P, blocks):
+        """:meth:`products` (n_rows x n_units) from the stacked block products ``P``."""
+        S, i = type(P)(self.n_rows, self.modes.n_units), 0
+        for _, _, u, rows, _ in blocks:
+            S[list(rows), u] = S[list(rows), u] + P[i:i + len(rows)]
+            i += len(rows)
+        return S
+
+    def block_loads(self, R, blocks, G, used):
+        """``Q = R^T G`` restricted to each block (MX), ``G`` the sensitivities of the block
+        products at the entries ``used`` (the others are zero): the modal loads, zero for a
+        mode in no block."""
+        parts, i, done = [], 0, 0
+        for b, rows in zip(blocks, self._rows_used(blocks, used)):
+            if b[0] > done:
+                parts.append(ca.MX.zeros(b[0] - done))
+            f = self.product_function(len(b[3]), b[1] - b[0], rows, True)
+            parts.append(f(self._dense(R, b), G[i:i + len(rows)]) if rows else ca.MX.zeros(b[1] - b[0]))
+            i, done = i + len(rows), b[1]
+        if done < self.modes.n_modes:
+            parts.append(ca.MX.zeros(self.modes.n_modes - done))
+        return ca.vertcat(*parts)
+
+    # ------------------------------------------------------------ per stage
+    def _sections(self, D, pts: str, comp: str, terms):
+        """Per point of ``pts`` (rows, each point of the interface) and unit (columns) the
+        section motion ``on sum_o c_o V^o (R_o v)_o`` of component ``comp`` over the ``(order,
+        products of v[, factor c])`` entries of ``terms`` (:meth:`products`); None when the
+        rows hold no such block."""
+        V, _, on = self._unpack(D)
+        name = [f"{pts}{comp}{o}" for o, *_ in terms]
+        if not any(n in self._at for n in name):
+            return None
+        cols = []
+        for u in range(self.modes.n_units):
+            acc = type(D)(len(self.x[pts]), 1)
+            for n, (o, S, *c) in zip(name, terms):
+                if n in self._at:
+                    term = S[self._at[n], u]
                     factor = c[0] * V ** o if c else V ** o
                     acc = acc + (term if o == 0 and not c else factor * term)
             cols.append(on[pts][:, u] * acc)
-        return ca.horzcat(*cols)[self.idx[pts], :] if any_block else None
+        return ca.horzcat(*cols)[self.idx[pts], :]
 
-    def _rail(self, R, D, pts: str, terms, twist: bool):
+    def _rail(self, D, pts: str, terms, twist: bool):
         """Rail motion ``(vertical, lateral)`` at every magnet (``pts`` "m") or sensor ("s")
         from the section motions of ``terms``, through ``rail_maps``."""
-        w = self._sections(R, D, pts, "W", terms)
-        zero = ca.SX(*w.shape)
-        v, T = (self._sections(R, D, pts, c, terms) for c in "VT")
+        w = self._sections(D, pts, "W", terms)
+        zero = type(D)(*w.shape)
+        v, T = (self._sections(D, pts, c, terms) for c in "VT")
         Z, Y = rail_maps(CASADI, w, zero if v is None else v, zero if T is None else T, ca.DM(self.ey[pts]),
                          self._unpack(D)[1], twist)
         return ca.sum2(Z), ca.sum2(Y)
 
-    def motion(self, R, D, q, qd):
-        """The rail motion of one stage that needs no ``q''``: ``(rz_m, ry_m, rz_s, rzd_s,
-        acc_s, rzd_m)``: the vertical and lateral rail displacement under the magnets, the
-        vertical displacement and velocity under the sensors, the sensors' acceleration
-        without its ``phi q''`` term (``2 V phi' q' + V^2 phi'' q``) and, for kinds that
-        read it, the rail velocity under the magnets (else None)."""
-        rz_m, ry_m = self._rail(R, D, "m", [(0, q)], self.twist)
-        rzd_m = self._rail(R, D, "m", [(0, qd), (1, q)], self.twist)[0] if self.rate else None
+    def motion_of(self, D, Sq, Sqd, twist: bool | None = None):
+        """The rail motion of one stage that needs no ``q''`` from the :meth:`products` of
+        ``q`` and ``q'``: ``(rz_m, ry_m, rz_s, rzd_s, acc_s, rzd_m)``: the vertical and
+        lateral rail displacement under the magnets, the vertical displacement and velocity
+        under the sensors, the sensors' acceleration without its ``phi q''`` term
+        (``2 V phi' q' + V^2 phi'' q``) and, for kinds that read it, the rail velocity
+        under the magnets (else None); ``twist`` None: as ``torsion_coupling`` says."""
+        twist = self.twist if twist is None else twist
+        rz_m, ry_m = self._rail(D, "m", [(0, Sq)], twist)
+        rzd_m = self._rail(D, "m", [(0, Sqd), (1, Sq)], twist)[0] if self.rate else None
         if not self.orders["s"]:
-            return rz_m, ry_m, ca.SX(0, 1), ca.SX(0, 1), ca.SX(0, 1), rzd_m
-        rz_s = self._rail(R, D, "s", [(0, q)], self.twist)[0]
-        rzd_s = self._rail(R, D, "s", [(0, qd), (1, q)], self.twist)[0]
-        acc_s = self._rail(R, D, "s", [(1, qd, 2.0), (2, q)], self.twist)[0]
+            none = type(D)(0, 1)
+            return rz_m, ry_m, none, none, none, rzd_m
+        rz_s = self._rail(D, "s", [(0, Sq)], twist)[0]
+        rzd_s = self._rail(D, "s", [(0, Sqd), (1, Sq)], twist)[0]
+        acc_s = self._rail(D, "s", [(1, Sqd, 2.0), (2, Sq)], twist)[0]
         return rz_m, ry_m, rz_s, rzd_s, acc_s, rzd_m
 
-    def sensor_acc(self, R, D, qdd):
-        """The ``phi q''`` term of the sensors' rail acceleration."""
-        if not self.orders["s"]:
-            return ca.SX(0, 1)
-        return self._rail(R, D, "s", [(0, qdd)], self.twist)[0]
+    def motion(self, R, D, q, qd):
+        """:meth:`motion_of` the rows ``R`` and ``q``, ``q'``."""
+        return self.motion_of(D, self.products(R, q), self.products(R, qd))
 
-    def loads(self, R, D, q, Fz, Fy, motion=None):
+    def sensor_acc_of(self, D, Sqdd):
+        """The ``phi q''`` term of the sensors' rail acceleration from the :meth:`products` of
+        ``q''``."""
+        if not self.orders["s"]:
+            return type(D)(0, 1)
+        return self._rail(D, "s", [(0, Sqdd)], self.twist)[0]
+
+    def sensor_acc(self, R, D, qdd):
+        """:meth:`sensor_acc_of` the rows ``R`` and ``q''``."""
+        return self.sensor_acc_of(D, self.products(R, qdd))
+
+    def load_sensitivities(self, D, Pq, Sq, Fz, Fy, motion=None):
         """The modal loads ``Q = Z^T F_z + Y^T F_y`` of the magnet forces (Eq. 33, the twist
-        always loaded): the transpose of the rail map at the magnets, by reverse-mode
-        differentiation of ``F_z . r_z(q) + F_y . r_y(q)`` in ``q`` (``motion``: the
-        ``(rz_m, ry_m)`` of :meth:`motion`, reused when the rail motion keeps the twist)."""
-        rz, ry = motion if motion is not None and self.twist else self._rail(R, D, "m", [(0, q)], True)
+        always loaded) before the rows: the gradient of ``F_z . r_z + F_y . r_y`` in the
+        block products ``Pq`` of ``q`` (a symbol; ``Sq`` their :meth:`scatter`), which
+        :meth:`block_loads` turns into ``Q`` (the exact transpose of the rail map at the
+        magnets; ``motion``: the ``(rz_m, ry_m)`` of :meth:`motion_of`, reused when the
+        rail motion keeps the twist)."""
+        rz, ry = motion if motion is not None and self.twist else self._rail(D, "m", [(0, Sq)], True)
         if self.lateral:
-            return ca.jtimes(ca.vertcat(rz, ry), q, ca.vertcat(Fz, Fy), True)
-        return ca.jtimes(rz, q, Fz, True)
+            return ca.jtimes(ca.vertcat(rz, ry), Pq, ca.vertcat(Fz, Fy), True)
+        return ca.jtimes(rz, Pq, Fz, True)
 
     def load_maps(self, R, D, mode_hg):
         """The maps ``(load_z, load_y)`` (n_magnets x n_modes) whose transposes turn magnet
