@@ -16,6 +16,7 @@ import pytest
 
 from maglev_ctrl.guideway.modal import on_unit
 from maglev_ctrl.simulation.codegen import compiler_available
+from maglev_ctrl.simulation import kernel
 from maglev_ctrl.simulation.kernel import coupled_model
 from maglev_ctrl.simulation.plan import check_run
 from maglev_ctrl.simulation.run_loop import FAR
@@ -218,17 +219,22 @@ def test_one_vehicle_and_a_train_share_a_padded_kernel(tmp_path):
     assert max(res["error"]) <= 1e-12, res["error"]
 
 
-def test_empty_slots_take_no_part_in_a_step(short):
-    """One RK4 step (2D vehicle, one span, 300 km/h, random state and inputs) of a kernel
-    of 4 slots with 2 vehicles: the vehicles' and the girder's next state and the recorded
-    outputs equal those of a 2-slot kernel to 1e-13 of their largest value, the empty
-    slots' states come out exactly as they went in and their outputs are exactly zero;
+@pytest.mark.parametrize("tau", [0.0, 0.2e-3])
+def test_empty_slots_take_no_part_in_a_step(short, monkeypatch, tau):
+    """One RK4 step (2D vehicle, one span, 300 km/h, random state and inputs, without and
+    with a delay line of 0.2 ms) of a kernel of 4 slots with 2 vehicles (its case for
+    any number of occupied slots, every slot behind its flag) against a 2-slot kernel with
+    a case of its own for exactly 2 vehicles: the vehicles' and the girder's next state and
+    the recorded outputs agree to 1e-13 of their largest value, the empty slots' states
+    (buffers included) come out exactly as they went in and their outputs are exactly zero;
     the occupied slots must come first."""
     plan = check_run(short.scenario(model="2d"))
     rng = np.random.default_rng(5)
-    out = {}
+    out, delay = {}, kernel.delay_capacity(tau, plan.sc.dt_s) if tau else 0
     for K in (2, 4):
-        cm = coupled_model(plan.model, K, plan.modes, "consistent", plan.kernel_outputs)
+        monkeypatch.setattr(kernel, "DEDICATED_COUNTS", 2 if K == 2 else 1)
+        cm = kernel.CoupledModel(plan.model, K, plan.modes, "consistent", plan.kernel_outputs, delay)
+        assert cm.counts()[-1] == (2 if K == 2 else kernel.ANY_COUNT)
         x0 = plan.modes.starts[0] + np.array([12.5, 4.0] + [FAR] * (K - 2))
         P = cm.parameter_vector(plan.sc.speed, x0, plan.modal_parameters(), None, np.arange(K) < 2)
         X = np.concatenate([rng.normal(size=cm.nx_ext * K) * 1e-3, rng.normal(size=2 * cm.nm) * 1e-4])
@@ -236,7 +242,9 @@ def test_empty_slots_take_no_part_in_a_step(short):
             X[:2 * cm.nx_ext], X[4 * cm.nx_ext:] = out[2][0][:2 * cm.nx_ext], out[2][0][2 * cm.nx_ext:]
         U = [np.concatenate([u, np.zeros(cm.nu * (K - 2))]) for u in
              (out[2][1] if K == 4 else [rng.normal(size=cm.nu * 2) * 1e-3 for _ in range(3)])]
-        Xn, Y, _ = (np.asarray(v).ravel() for v in cm.step(X, 0.01, plan.sc.dt_s, *U, P))
+        W = [kernel.DelayLine(tau, plan.sc.dt_s, delay).weights(
+            np.array([0.01]), np.array([plan.sc.dt_s]), np.array([True]))] if delay else []
+        Xn, Y, _ = (np.asarray(v).ravel() for v in cm.step(X, 0.01, plan.sc.dt_s, *U, P, *W))
         out[K] = (X, U, Xn, Y)
         if K == 4:
             with pytest.raises(ValueError, match="the occupied slots first"):
@@ -246,6 +254,8 @@ def test_empty_slots_take_no_part_in_a_step(short):
     both = np.r_[Xn4[:2 * nxe], Xn4[4 * nxe:]]
     np.testing.assert_allclose(both, Xn2, rtol=0, atol=1e-13 * np.abs(Xn2).max())
     np.testing.assert_array_equal(Xn4[2 * nxe:4 * nxe], X4[2 * nxe:4 * nxe])
+    if delay:  # the occupied slots' buffers were pushed
+        assert not np.array_equal(Xn4[nxe - cm.n_buf:nxe], X4[nxe - cm.n_buf:nxe])
     np.testing.assert_allclose(Y4[:2 * nr], Y2, rtol=0, atol=1e-13 * np.abs(Y2).max())
     assert np.all(Y4[2 * nr:] == 0.0)
 

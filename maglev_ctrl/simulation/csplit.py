@@ -13,11 +13,11 @@ The units are of two kinds (:class:`Unit`): those holding **straight-line** func
 (CasADi's SX code: one long basic block of scalar operations, where the optimiser's time
 buys the speed of the vehicle's right-hand side) and those holding the functions with
 **loops** (the MX glue around them: copies, slices, small dense products, calls), which
-the caller may compile with lighter options.  The glue of a coupled kernel is the part
-whose compile time grows with the number of vehicle slots: for the 16-slot kernel of a
-train over 10 spans (17 step functions, one per number of occupied slots) it took 14.7 s
-of gcc's ``-O2`` time against 5.8 s for the vehicle functions (``-O1`` with the very cheap
-loop vectoriser: 4.7 s, and the kernel as fast within 2 %).  Each unit's share is its
+the caller may compile with lighter options.  The glue of a coupled kernel was the part
+whose compile time grew with the number of vehicle slots: for the 16-slot kernel of a
+train over 10 spans (then 17 step functions, one per number of occupied slots, now six)
+it took 14.7 s of gcc's ``-O2`` time against 5.8 s for the vehicle functions (``-O1`` with
+the very cheap loop vectoriser: 4.7 s, and the kernel as fast within 2 %).  Each unit's share is its
 lines weighted by :data:`LOOP_WEIGHT` for a loop function.  A large constant array (the
 spline coefficients of tabulated modes) goes only into the units whose functions read it.
 

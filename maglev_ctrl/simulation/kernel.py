@@ -39,13 +39,15 @@ Evaluation order inside one RK4 step:
 
 Which slots hold a vehicle is runtime data (one ``occupied`` flag per slot, the occupied
 slots first): the step, the right-hand side and the recorder are switches on the number
-``n`` of occupied slots, case ``n`` mapping the per-vehicle functions over the first
-``n`` slots only, with the RK4 stage combinations over their states alone (one C
-function per ``n``, called by every step of a block).  An empty slot evaluates nothing:
-its state passes through the step unchanged, its rates and recorded outputs are zeros
-and it puts no load on the girder, so one kernel serves any number of vehicles up to
-its slots at almost no cost per empty slot (base case, 3D, compiled chunk: 0.3 us per
-empty slot and step against 11.5 us for the occupied one).
+``n`` of occupied slots.  Cases 0 to 4 (:data:`DEDICATED_COUNTS`) map the per-vehicle
+functions over the first ``n`` slots only, with the RK4 stage combinations over their
+states alone; any larger number is one case (:data:`ANY_COUNT`) over every slot, in which
+each per-vehicle function is behind its slot's flag (``Function.conditional``: an empty
+slot evaluates nothing and gives zeros).  Either way an empty slot's state passes through
+the step unchanged (its rates are exactly zero), its recorded outputs are zeros and it
+puts no load on the girder, so one kernel serves any number of vehicles up to its slots,
+and a 16-slot kernel has six step functions, not seventeen (each case is a C function
+called by every step of a block).
 
 Everything that changes between runs of one model (speed, time step, positions of the
 vehicles and spans, which slots hold a vehicle, modal frequencies, damping, shape
@@ -82,7 +84,7 @@ from .window import SlotMaps
 
 __all__ = ["CoupledModel", "GroundSolver", "CompiledGround", "VehicleFunction", "DelayLine", "delay_capacity",
            "rail_terms", "coupled_model", "ground_solver", "HalfStepInputs", "TORSION_COUPLINGS", "INTERPOLATION_POINTS"]
-__all__ += ["RailRows", "STEP_BLOCK"]  # the coupled step's parts
+__all__ += ["RailRows", "STEP_BLOCK", "DEDICATED_COUNTS", "ANY_COUNT"]  # the coupled step's parts
 
 TORSION_COUPLINGS = ("consistent", "paper")  # guideway.torsion_coupling: twist fed back to the rail, or not
 
@@ -215,6 +217,15 @@ class DelayLine:
 
 # --------------------------------------------------------------------------- coupled model
 SHARED_MIN = 1024  # values of an argument all vehicle slots share above which it is not repeated per slot
+# the cases of the switch on the number of occupied slots: 0 to 4 each a function of its
+# own (no slot evaluated in vain: every kernel of at most 4 slots, the default, is all such
+# cases), any larger number one function of every slot, each behind its occupied flag
+# (a 16-slot kernel: 6 step functions, not 17).  An empty slot there still costs its zero
+# outputs and its share of the stage arithmetic: measured on the base case's vehicle
+# (3D, 30 modes, 4 slots with 2 vehicles), 1.65-2.2 us per step against 5-6 us for a
+# vehicle, so the cases of few vehicles, the common ones, keep their own functions
+DEDICATED_COUNTS = 4
+ANY_COUNT = "any"
 STEP_BLOCK = 8  # steps per block of a compiled chunk (consecutive steps share the rows at their common time)
 
 
@@ -284,7 +295,8 @@ class CoupledModel:
         self._p_blocks.append(("kappa", model.n_kappa))  # the controller entries, one set for every vehicle
         self._p_blocks.append(("occupied", self.n_vehicles))  # 1: a vehicle in the slot, 0: the slot is empty
         self.n_p = sum(n for _, n in self._p_blocks)
-        self._rk4_functions: dict[int, ca.Function] = {}  # one RK4 step of n occupied slots
+        self._rk4_functions: dict = {}  # one RK4 step of n occupied slots (or ANY_COUNT)
+        self._switches: dict[str, ca.Function] = {}  # per-slot functions behind their occupied flag
         self._build()
         self._chunks: dict[int, ca.Function] = {}
 
@@ -545,21 +557,32 @@ class CoupledModel:
         n = M.size2()
         return ca.vertcat(ca.vec(M), ca.MX.zeros(rows * (self.n_vehicles - n)))
 
+    def counts(self) -> list:
+        """The cases of :meth:`_by_count`: 0 to :data:`DEDICATED_COUNTS` occupied slots, each
+        a case of its own, then (with more slots) :data:`ANY_COUNT` for any larger number."""
+        dedicated = list(range(min(self.n_vehicles, DEDICATED_COUNTS) + 1))
+        return dedicated + ([ANY_COUNT] if self.n_vehicles > DEDICATED_COUNTS else [])
+
     def _by_count(self, name: str, ins: list, names: list, outs: list, case) -> ca.Function:
         """``name(*ins) -> outs``: a switch on the number of occupied slots (the sum of the
-        ``occupied`` flags of ``P``, an input), case ``n`` being ``case(n)`` (MX outputs of
-        ``ins``, a function of the n first slots): only the occupied slots' vehicle
-        functions are evaluated."""
-        cases = [ca.Function(f"{name}_{n}", ins, case(n), names, outs) for n in range(self.n_vehicles + 1)]
+        ``occupied`` flags of ``P``, an input), case ``n`` of :meth:`counts` being
+        ``case(n)`` (MX outputs of ``ins``, a function of the n first slots, or, for
+        :data:`ANY_COUNT`, of every slot, each evaluated only when occupied): only the
+        occupied slots' vehicle functions are evaluated."""
+        cases = [ca.Function(f"{name}_{n}", ins, case(n), names, outs) for n in self.counts()]
         switch = ca.Function.conditional(name + "_by_count", cases[:-1], cases[-1])
         count = ca.sum1(self._split_p(ins[names.index("P")])["occupied"])
         return ca.Function(name, ins, switch.call([count, *ins]), names, outs)
 
-    def _context(self, P, n: int) -> dict:
+    def _context(self, P, n) -> dict:
         """What every stage of a step with ``n`` occupied slots reads from the runtime
         parameters ``P`` (MX): the blocks ``pp``, the slots' girder data ``gp`` and the
-        ``gather``/``scatter`` maps between the window's modes and the slots'."""
-        pp = self._split_p(P)
+        ``gather``/``scatter`` maps between the window's modes and the slots'; for
+        :data:`ANY_COUNT`, every slot (``n`` all of them) with its ``occupied`` flag
+        (``mask``, a row), by which :meth:`_per_slot` evaluates it or not."""
+        pp, mask = self._split_p(P), None
+        if n == ANY_COUNT:
+            n, mask = self.n_vehicles, pp["occupied"].T
         gather, scatter, gpv = None, None, None
         if n == 0:  # no vehicle: the girder alone
             pass
@@ -571,7 +594,7 @@ class CoupledModel:
             maps = SlotMaps(self.modes, J, n, pp["select"][:n * J * self.modes.n_units])
             gather, scatter = maps.gather, maps.scatter
             gpv = maps.unit_data(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
-        return {"pp": pp, "gp": gpv, "gather": gather, "scatter": scatter, "n": n}
+        return {"pp": pp, "gp": gpv, "gather": gather, "scatter": scatter, "n": n, "mask": mask}
 
     def _per_slot(self, ctx: dict, name: str, *args):
         """The per-vehicle function ``name`` mapped over the context's occupied slots; a
@@ -579,10 +602,24 @@ class CoupledModel:
         of tabulated modes as runtime data: 115685 values for a 3-span FE girder) is passed
         to every slot as it is instead of being repeated per slot (a small one is repeated,
         by the plain map, as before)."""
-        n = ctx["n"]
-        shared = [n > 1 and a.size2() == 1 and a.numel() > SHARED_MIN for a in args]
+        n, mask = ctx["n"], ctx["mask"]
         fun = getattr(self, name)
+        if mask is not None:  # every slot, through the switch of its occupied flag
+            fun, args = self._when_occupied(fun), (mask, *args)
+        shared = [n > 1 and a.size2() == 1 and a.numel() > SHARED_MIN for a in args]
         return (fun.map(n, shared, [False] * fun.n_out()) if any(shared) else fun.map(n, "serial"))(*args)
+
+    def _when_occupied(self, fun: ca.Function) -> ca.Function:
+        """``(occupied, *args) -> fun(*args)`` for a slot that holds a vehicle (flag 1),
+        zeros of ``fun``'s outputs for an empty one (flag 0, nothing evaluated)."""
+        key = fun.name()
+        if key not in self._switches:
+            # straight-line stores of the zeros (SX), one pass (an MX zero is cleared, then copied)
+            ins = [ca.SX.sym(fun.name_in(i), fun.sparsity_in(i)) for i in range(fun.n_in())]
+            empty = ca.Function(f"{key}_empty", ins, [ca.SX.zeros(fun.sparsity_out(i)) for i in range(fun.n_out())],
+                                fun.name_in(), fun.name_out())
+            self._switches[key] = ca.Function.conditional(f"{key}_when_occupied", [empty], fun)
+        return self._switches[key]
 
     def _rows_at(self, ctx: dict, t):
         """The occupied slots' rows (:class:`RailRows`) at time ``t`` (no columns without any)."""
@@ -628,6 +665,7 @@ class CoupledModel:
         """The coupled right-hand side with ``n`` occupied slots: ``(Xdot, Y, G, v_ctrl)``
         (MX; an empty slot's rates, outputs and controller voltages are zeros)."""
         ctx = self._context(P, n)
+        n = ctx["n"]
         xv, bv, _, qm, qdm = self._split_state(X, n)
         v0 = None if v0 is None else v0[:, :n]
         xdot, qddm, Y, vc = self._stage(ctx, (xv, bv, qm, qdm), ca.reshape(U[:self.nu * n], self.nu, n),
@@ -692,15 +730,16 @@ class CoupledModel:
         if M:
             ins, names = ins + [W], names + ["W"]
 
-        def case(n: int) -> list:
-            ctx = self._context(P, n)
+        def case(count) -> list:
+            ctx = self._context(P, count)
+            n = ctx["n"]
             xv, bv, rest, qm, qdm = self._split_state(X, n)
             S, R, Ys, Gs = (xv, bv, qm, qdm), self._rows_at(ctx, t[0]), [], []
             for k in range(n_block):
                 Uk = [ca.reshape(Ux[:nu * n, k], nu, n) for Ux in Us]
                 Rm, R1 = self._rows_at(ctx, t[k] + 0.5 * h[k]), self._rows_at(ctx, t[k] + h[k])
                 args = [*S, t[k], h[k], *Uk, R, Rm, R1, P] + ([W[:, k]] if M else [])
-                *S, Y, G = self._rk4_function(n)(*args)
+                *S, Y, G = self._rk4_function(count)(*args)
                 R = R1
                 Ys.append(self._pad(Y, self.n_rec))
                 Gs.append(G)
@@ -709,11 +748,13 @@ class CoupledModel:
         return self._by_count("coupled_step" if n_block == 1 else f"coupled_steps_{n_block}", ins, names,
                               ["Xn", "Y", "G"], case)
 
-    def _rk4_function(self, n: int) -> ca.Function:
-        """One RK4 step of ``n`` occupied slots and the girder (:meth:`_rk4`) as a function
-        (one C function per slot count, called by every step of a block): ``(x, buffers,
-        q, q', t, h, U0, Uh, U1, R0, Rm, R1, P (, w)) -> (x, buffers, q, q', Y, G)``."""
-        if n not in self._rk4_functions:
+    def _rk4_function(self, count) -> ca.Function:
+        """One RK4 step of ``count`` occupied slots (:meth:`counts`) and the girder
+        (:meth:`_rk4`) as a function (one C function per case, called by every step of a
+        block): ``(x, buffers, q, q', t, h, U0, Uh, U1, R0, Rm, R1, P (, w)) -> (x, buffers,
+        q, q', Y, G)``."""
+        if count not in self._rk4_functions:
+            n = self.n_vehicles if count == ANY_COUNT else count
             nu, M, R = self.nu, self.n_delay, self.vehicle_kinematics.sparsity_out(0)
             sym = ca.MX.sym
             ins = [sym("x", self.nx, n), sym("buf", self.n_buf, n), sym("q", self.nm), sym("qd", self.nm), sym("t"),
@@ -721,11 +762,11 @@ class CoupledModel:
                    *(sym(r, ca.repmat(R, 1, n)) for r in ("R0", "Rm", "R1")), sym("P", self.n_p)]
             ins += [sym("w", 3 * (M + 2) + 1)] if M else []
             names = ["x", "buf", "q", "qd", "t", "h", "U0", "Uh", "U1", "R0", "Rm", "R1", "P"] + ["w"] * bool(M)
-            ctx = self._context(ins[12], n)
+            ctx = self._context(ins[12], count)
             outs = self._rk4(ctx, *ins[:12], *ins[13:])
-            self._rk4_functions[n] = ca.Function(f"coupled_rk4_{n}", ins, outs, names,
-                                                 ["x_next", "buf_next", "q_next", "qd_next", "Y", "G"])
-        return self._rk4_functions[n]
+            self._rk4_functions[count] = ca.Function(f"coupled_rk4_{count}", ins, outs, names,
+                                                     ["x_next", "buf_next", "q_next", "qd_next", "Y", "G"])
+        return self._rk4_functions[count]
 
     def _rk4(self, ctx: dict, xv, bv, q, qd, t, h, U0, Uh, U1, R0, Rm, R1, W=None):
         """One RK4 step of the state parts ``(x, buffers, q, q')`` (:meth:`_stage`) of the
@@ -752,6 +793,8 @@ class CoupledModel:
         s4 = slopes(at(h, s3), U1, R1, vc1, ws[2])[0]
         xn, _, qn, qdn = at(h / 6.0, [s1[i] + 2 * s2[i] + 2 * s3[i] + s4[i] for i in range(3)])
         bn = self._push(bv, vc1, W[-1]) if M and n else bv
+        if M and ctx["mask"] is not None:  # an empty slot's buffer stays as it is
+            bn = ca.if_else(ca.repmat(ctx["mask"], self.n_buf, 1), bn, bv)
         return [xn, bn, qn, qdn, Y0, ca.vertcat(q, s1[2])]
 
     def _push(self, buf, vc1, push):
