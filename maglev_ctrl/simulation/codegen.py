@@ -90,8 +90,12 @@ UNFUSED_FLAG = "-ffp-contract=off"  # with it: no fused multiply-add, the portab
 # the options of the units of loop code (csplit.Unit.loops: the MX glue) of a split file
 # built at OPTIMIZE: no inlining of the helper loops, and only the loops that vectorise
 # without peeling or versioning (measured: the 16-slot kernel's glue 14.7 -> 4.7 s of gcc
-# time, the kernel within 2 %; plain -O1 made it 14 % slower)
-LOOP_FLAGS = ("-O1", "-ftree-loop-vectorize", "-fvect-cost-model=very-cheap")
+# time, the kernel within 2 %; plain -O1 made it 14 % slower).  -fexpensive-optimizations
+# is what lets gcc insert ``vzeroupper`` after the loops' 256-bit vector code: without it a
+# vehicle function called next ran every libm call (the nonlinear magnet's fmax, fmin) in
+# the slow mixed AVX/SSE state, and the nonlinear kernel took 6x as long; its compile time
+# is within the noise (2.1-2.7 against 2.5-3.0 s for the train kernel's loop unit)
+LOOP_FLAGS = ("-O1", "-ftree-loop-vectorize", "-fvect-cost-model=very-cheap", "-fexpensive-optimizations")
 
 
 class CompileWarning(UserWarning):

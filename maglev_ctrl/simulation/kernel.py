@@ -498,23 +498,28 @@ class CoupledModel:
                 e[int(r)], i = P[i], i + 1
             full.append(e)
         G, u_f, *rates = ca.substitute([G[np.flatnonzero(used[3]).tolist()], u_f, *rates], [Pq, Pqd, Pqdd], full)
+        outs = ["xdot"] + (["v_ctrl"] if dsym else []) + ["u"]
+        if not nm:  # on a rigid track (the ground phase): no loads, the irregularity is the input
+            R0, none = ca.SX.sym("R", sp), ca.SX.sym("q", 0)
+            self._cores = []
+            self.vehicle_forces = ca.Function("vehicle_forces", [xv, none, none, ui, R0, D, kap], [ca.SX(0, 1), ui],
+                                              ["x", "q", "qd", "u_irr", "R", "D", "kappa"], ["Q", "u_part"], _SX_OPTS)
+            self.vehicle_rates = ca.Function("vehicle_rates", [xv, Pu[2], up, R0, D, kap] + dsym, rates,
+                                             ["x", "qdd", "u_part", "R", "D", "kappa"] + dnames, outs, _SX_OPTS)
+            return
         rates_core = ca.Function("vehicle_rates_core", [xv, Pu[2], up, D, kap] + dsym, rates,
-                                 ["x", "Pqdd", "u_part", "D", "kappa"] + dnames,
-                                 ["xdot"] + (["v_ctrl"] if dsym else []) + ["u"], _SX_OPTS)
+                                 ["x", "Pqdd", "u_part", "D", "kappa"] + dnames, outs, _SX_OPTS)
         sym, rows = ca.MX.sym, self.rows
         x, q, qd, qdd, U, R = sym("x", self.nx), sym("q", nm), sym("qd", nm), sym("qdd", nm), sym("u_irr", nu), \
             sym("R", sp)
         Dm, K, UP, ds = sym("D", D.numel()), sym("kappa", kap.numel()), sym("u_part", nu), \
             [sym(n, a.sparsity()) for n, a in zip(dnames, dsym)]
-        if nm:
-            forces_core = ca.Function("vehicle_forces_core", [xv, Pu[0], Pu[1], ui, D, kap], [G, u_f],
-                                      ["x", "Pq", "Pqd", "u_irr", "D", "kappa"], ["G", "u_part"], _SX_OPTS)
-            Gm, u_part = forces_core(x, rows.block_products(R, blocks, q, used[0]),
-                                     rows.block_products(R, blocks, qd, used[1]), U, Dm, K)
-            Q, Pdd = rows.block_loads(R, blocks, Gm, used[3]), rows.block_products(R, blocks, qdd, used[2])
-        else:  # on a rigid track: no loads, the irregularity is the input
-            Q, u_part, Pdd = ca.MX(0, 1), U, ca.MX(0, 1)
-        self._cores = [rates_core] + ([forces_core] if nm else [])
+        forces_core = ca.Function("vehicle_forces_core", [xv, Pu[0], Pu[1], ui, D, kap], [G, u_f],
+                                  ["x", "Pq", "Pqd", "u_irr", "D", "kappa"], ["G", "u_part"], _SX_OPTS)
+        Gm, u_part = forces_core(x, rows.block_products(R, blocks, q, used[0]),
+                                 rows.block_products(R, blocks, qd, used[1]), U, Dm, K)
+        Q, Pdd = rows.block_loads(R, blocks, Gm, used[3]), rows.block_products(R, blocks, qdd, used[2])
+        self._cores = [rates_core, forces_core]
         self.vehicle_forces = ca.Function("vehicle_forces", [x, q, qd, U, R, Dm, K], [Q, u_part],
                                           ["x", "q", "qd", "u_irr", "R", "D", "kappa"], ["Q", "u_part"])
         self.vehicle_rates = ca.Function("vehicle_rates", [x, qdd, UP, R, Dm, K] + ds,
