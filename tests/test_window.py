@@ -219,6 +219,29 @@ def test_one_vehicle_and_a_train_share_a_padded_kernel(tmp_path):
     assert max(res["error"]) <= 1e-12, res["error"]
 
 
+_HASH = textwrap.dedent("""
+    import sys
+    from maglev_ctrl.config.scenario import load_scenario
+    from maglev_ctrl.simulation.simulate import Simulation
+    if sys.argv[1] == "after":  # a model of another window structure built first in the process
+        Simulation(load_scenario(overrides={"scenario.model": "2d", "scenario.layout.units": [
+            {"type": "continuous", "spans": [25.0, 25.0], "elements_per_span": 10, "n_modes": {"vertical": 7}}]}
+        )).coupled_model()
+    print(Simulation(load_scenario(overrides={"scenario.model": "2d"})).coupled_model().model_hash())
+""")
+
+
+def test_kernel_name_does_not_depend_on_the_models_built_before():
+    """The cache name of a coupled kernel (the hash of its graph) is the same in a fresh
+    process and after a model of another window structure was built in the same process:
+    the functions the models share (the block products) are named by their content, so a
+    kernel is found in the cache whatever ran before it."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MAGLEV_CTRL_NO_COMPILE": "1"}
+    names = [subprocess.run([sys.executable, "-c", _HASH, order], env=env, capture_output=True, text=True,
+                            timeout=600).stdout.strip().splitlines()[-1] for order in ("fresh", "after")]
+    assert len(names[0]) == 20 and names[0] == names[1]
+
+
 @pytest.mark.parametrize("tau", [0.0, 0.2e-3])
 def test_empty_slots_take_no_part_in_a_step(short, monkeypatch, tau):
     """One RK4 step (2D vehicle, one span, 300 km/h, random state and inputs, without and

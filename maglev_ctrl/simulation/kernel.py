@@ -1031,7 +1031,10 @@ class RailRows:
             A = ca.SX.sym("A", k, n)
             v = ca.SX.sym("v", len(rows) if transposed else n)
             M = A[list(rows), :]
-            name = f"dense_{'t' * transposed}product_{k}x{n}_{len(_PRODUCTS)}"
+            # named by its content (the rows it reads), not by the order of creation: the
+            # graph's serialisation, so the cache entry of a kernel, holds the names
+            tag = hashlib.sha256(repr(rows).encode()).hexdigest()[:8]
+            name = f"dense_{'t' * transposed}product_{k}x{n}_{tag}"
             _PRODUCTS[key] = ca.Function(name, [A, v], [ca.mtimes(M.T if transposed else M, v)], ["A", "v"], ["Av"],
                                          _SX_OPTS)
         return _PRODUCTS[key]
