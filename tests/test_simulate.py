@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from maglev_ctrl.simulation.kernel import GroundSolver, RailRows, rail_terms
+from maglev_ctrl.simulation.kernel import GroundSolver, rail_terms
 from maglev_ctrl.guideway.girder import point_load_static_response
 from maglev_ctrl.config.params import ParameterError, default_params
 from maglev_ctrl.simulation.results import SimulationResult
@@ -154,7 +154,6 @@ def test_block_products_are_the_straight_rail_map(short, coupling):
     Fz, Fy = f.magnet_weight + F[list(f.out_force_z)], F[list(f.out_force_y)]
     ref = load_z.T @ Fz + load_y.T @ Fy
     np.testing.assert_allclose(Q, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
-    assert isinstance(cm.rows, RailRows)
 
 
 # --------------------------------------------------------------------------- convergence

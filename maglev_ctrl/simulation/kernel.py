@@ -485,8 +485,17 @@ class CoupledModel:
         Pq, Pqd, Pqdd = (ca.SX.sym(n, npb) for n in ("Pq", "Pqd", "Pqdd"))
         up, dsym = ca.SX.sym("u_part", nu), self._delay_symbols()
         dnames = ["buf", "v0", "w"][:len(dsym)]
-        G, u_f = self._forces(xv, Pq, Pqd, ui, D) if nm else (ca.SX(0, 1), ui)
         rates = self._rates(xv, Pqdd, up, D, dsym)
+        if not nm:  # on a rigid track (the ground phase): no loads, the irregularity is the input
+            R0, none = ca.SX.sym("R", sp), ca.SX.sym("q", 0)
+            self._cores = []
+            self.vehicle_forces = ca.Function("vehicle_forces", [xv, none, none, ui, R0, D, kap], [ca.SX(0, 1), ui],
+                                              ["x", "q", "qd", "u_irr", "R", "D", "kappa"], ["Q", "u_part"], _SX_OPTS)
+            self.vehicle_rates = ca.Function("vehicle_rates", [xv, Pqdd, up, R0, D, kap] + dsym, rates,
+                                             ["x", "qdd", "u_part", "R", "D", "kappa"] + dnames,
+                                             ["xdot"] + (["v_ctrl"] if dsym else []) + ["u"], _SX_OPTS)
+            return
+        G, u_f = self._forces(xv, Pq, Pqd, ui, D)
         # the rows each product is needed at (the others are never read), the loads' rows
         used = [ca.which_depends(ca.vertcat(G, u_f), Pq, 1, False), ca.which_depends(ca.vertcat(G, u_f), Pqd, 1, False),
                 ca.which_depends(ca.vertcat(*rates), Pqdd, 1, False), [not G[i].is_zero() for i in range(npb)]]
@@ -499,14 +508,6 @@ class CoupledModel:
             full.append(e)
         G, u_f, *rates = ca.substitute([G[np.flatnonzero(used[3]).tolist()], u_f, *rates], [Pq, Pqd, Pqdd], full)
         outs = ["xdot"] + (["v_ctrl"] if dsym else []) + ["u"]
-        if not nm:  # on a rigid track (the ground phase): no loads, the irregularity is the input
-            R0, none = ca.SX.sym("R", sp), ca.SX.sym("q", 0)
-            self._cores = []
-            self.vehicle_forces = ca.Function("vehicle_forces", [xv, none, none, ui, R0, D, kap], [ca.SX(0, 1), ui],
-                                              ["x", "q", "qd", "u_irr", "R", "D", "kappa"], ["Q", "u_part"], _SX_OPTS)
-            self.vehicle_rates = ca.Function("vehicle_rates", [xv, Pu[2], up, R0, D, kap] + dsym, rates,
-                                             ["x", "qdd", "u_part", "R", "D", "kappa"] + dnames, outs, _SX_OPTS)
-            return
         rates_core = ca.Function("vehicle_rates_core", [xv, Pu[2], up, D, kap] + dsym, rates,
                                  ["x", "Pqdd", "u_part", "D", "kappa"] + dnames, outs, _SX_OPTS)
         sym, rows = ca.MX.sym, self.rows
