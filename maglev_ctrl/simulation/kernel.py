@@ -260,8 +260,8 @@ class CoupledModel:
     def __init__(self, model: VehicleModel, n_vehicles: int, modes: ModalModel, torsion_coupling: str,
                  record_outputs: Sequence[str], delay_capacity: int = 0, *, vehicle_units: int | None = None):
         """``vehicle_units`` J: each vehicle slot sees only J consecutive units of ``modes``
-        (identical units), chosen at run time by the ``select`` parameters
-        (:class:`~.window.SlotMaps`); None: every slot sees every unit."""
+        (identical units), chosen at run time by the ``first`` parameters (each slot's
+        first unit, :class:`~.window.SlotMaps`); None: every slot sees every unit."""
         if torsion_coupling not in TORSION_COUPLINGS:
             raise ValueError(f"torsion_coupling {torsion_coupling!r}; expected one of {TORSION_COUPLINGS}")
         self.model = model
@@ -291,7 +291,7 @@ class CoupledModel:
                           ("X0", self.n_vehicles), ("omega", self.nm), ("zeta", self.nm)]
         self.n_gp = sum(n for _, n in self._p_blocks[:5])
         if vehicle_units is not None:
-            self._p_blocks.append(("select", self.n_vehicles * vehicle_units * nS))
+            self._p_blocks.append(("first", self.n_vehicles))
         self._p_blocks.append(("kappa", model.n_kappa))  # the controller entries, one set for every vehicle
         self._p_blocks.append(("occupied", self.n_vehicles))  # 1: a vehicle in the slot, 0: the slot is empty
         self.n_p = sum(n for _, n in self._p_blocks)
@@ -330,11 +330,11 @@ class CoupledModel:
         bound.model = model
         return bound
 
-    def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict, select=None,
+    def parameter_vector(self, speed: float, X0: Sequence[float], modal: dict, first=None,
                          occupied: Sequence[float] | None = None) -> np.ndarray:
         """The runtime parameters: speed (m/s), vehicle start positions (m), the modes'
         :meth:`~maglev_ctrl.guideway.modal.ModalModel.runtime_parameters`, with vehicle
-        windows each slot's ``select`` (:meth:`~.window.GirderWindow.selection`), the
+        windows each slot's ``first`` unit (:meth:`~.window.GirderWindow.selection`), the
         controller entries ``kappa`` of :attr:`model` and each slot's ``occupied`` flag
         (1 or 0; None: every slot holds a vehicle).  An empty slot's vehicle functions are
         not evaluated: it puts no load on the girder and its state keeps its value."""
@@ -342,7 +342,7 @@ class CoupledModel:
         if not np.all((occupied == 0.0) | (occupied == 1.0)) or np.any(np.diff(occupied) > 0):
             raise ValueError(f"parameter occupied: {list(occupied)}, expected 0 or 1 per slot, the occupied "
                              f"slots first")
-        modal = dict(modal, select=[] if select is None else select, kappa=self.model.kappa, occupied=occupied)
+        modal = dict(modal, first=[] if first is None else first, kappa=self.model.kappa, occupied=occupied)
         vals = {"V": [speed], "X0": list(X0),
                 **{k: list(np.reshape(modal[k], -1)) for k, _ in self._p_blocks if k not in ("V", "X0")}}
         out = []
@@ -597,7 +597,7 @@ class CoupledModel:
             gpv = P[:self.n_gp]  # [V; start; length; H_g; shape_data], read in place
         else:  # each slot sees its own units (runtime selection)
             J = self.vehicle_units
-            maps = SlotMaps(self.modes, J, n, pp["select"][:n * J * self.modes.n_units])
+            maps = SlotMaps(self.modes, J, n, pp["first"][:n])
             gather, scatter = maps.gather, maps.scatter
             gpv = maps.unit_data(pp["V"], pp["start"], pp["length"], pp["H_g"], pp["shape_data"])
         return {"pp": pp, "gp": gpv, "gather": gather, "scatter": scatter, "n": n, "mask": mask}

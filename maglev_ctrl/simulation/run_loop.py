@@ -219,8 +219,8 @@ class FixedStepLoop:
         X0pos = np.full(K, FAR)
         X0pos[:n] = self.plan.X0[list(seg.active)]
         J = cm.vehicle_units
-        select = None if J is None else win.selection(seg.vehicle_first, K, J)
-        return cm.parameter_vector(speed, X0pos, win.sub.runtime_parameters(), select, np.arange(K) < n)
+        first = None if J is None else win.selection(seg.vehicle_first, K, J)
+        return cm.parameter_vector(speed, X0pos, win.sub.runtime_parameters(), first, np.arange(K) < n)
 
     def coupled_segment(self, seg) -> None:
         """Vehicles ``seg.active`` and the modes of the segment's girder window together over

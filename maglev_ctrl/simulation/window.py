@@ -18,9 +18,10 @@ every mode in the kernel to rounding, step splits at support crossings included.
 Vehicle windows: in a window of identical units, each vehicle slot of the compiled step
 evaluates the shapes of only ``J`` consecutive units of the window (its own window, chosen
 at run time): :class:`SlotMaps` gathers those units' modal coordinates and data for every
-slot with 0/1 selection matrices held in the runtime parameters, and scatters the slots'
-modal loads back.  A train over many spans then compiles the code of one vehicle over
-``J`` units, mapped over the slots, whatever the window's length.
+slot by indices computed from the slot's first unit, held in the runtime parameters, and
+scatters the slots' modal loads back by the same indices.  A train over many spans then
+compiles the code of one vehicle over ``J`` units, mapped over the slots, whatever the
+window's length.
 """
 
 from __future__ import annotations
@@ -66,14 +67,17 @@ class GirderWindow:
         return self.sub.structure_key()
 
     def selection(self, vehicle_first: tuple[int, ...], slots: int, J: int) -> np.ndarray:
-        """The 0/1 selection ``(slots, J, count)`` of :class:`SlotMaps`: slot s (the s-th
-        vehicle of the segment) sees the units ``vehicle_first[s] ..`` (global numbers) of
-        the window; empty slots see its first J units."""
-        sel = np.zeros((slots, J, self.count))
-        for s in range(slots):
-            first = vehicle_first[s] - self.first if s < len(vehicle_first) else 0
-            sel[s, np.arange(J), first + np.arange(J)] = 1.0
-        return sel
+        """The first unit (within the window) of each of the ``slots`` slots of
+        :class:`SlotMaps`: slot s (the s-th vehicle of the segment) sees the units
+        ``vehicle_first[s] .. + J - 1`` (global numbers) of the window; empty slots see its
+        first J units."""
+        first = np.zeros(slots)
+        for s, f in enumerate(vehicle_first[:slots]):
+            first[s] = f - self.first
+            if not 0 <= first[s] <= self.count - J:
+                raise RuntimeError(f"internal error: slot {s} sees units {f}..{f + J - 1}, outside the window "
+                                   f"{self.first}..{self.first + self.count - 1}")
+        return first
 
 
 def uniform_units(modes: ModalModel) -> bool:
@@ -85,51 +89,68 @@ def uniform_units(modes: ModalModel) -> bool:
 
 class SlotMaps:
     """Gather and scatter between the modes of a window of ``K`` identical units and the
-    ``J``-unit windows of ``Nv`` vehicle slots (CasADi MX), selected by ``select``, the
-    runtime 0/1 matrix ``(Nv, J, K)`` flattened row-major (:meth:`GirderWindow.selection`).
+    ``J``-unit windows of ``Nv`` vehicle slots (CasADi MX), selected by ``first``, the
+    runtime first unit (within the window, ``0 .. K - J``) of each slot
+    (:meth:`GirderWindow.selection`).
 
     Both flat modal vectors are ordered by family, then unit, then the provider's order, so
-    each family's block is an (n_f x units) matrix and selecting units is a product with
-    the selection matrix."""
+    entry ``(f, j, i)`` of a slot's local vector (family ``f``, its unit ``j``, mode ``i``)
+    is entry ``start_f + (first + j) n_f + i`` of the window's: one index matrix (local
+    entries x slots) per step, an indexed read for the gather and an indexed add, its
+    transpose, for the scatter.  (Products with 0/1 selection matrices gave the same
+    numbers, but cost ``K`` multiply-adds per gathered value: half the step of the Sec. 5.3
+    train over 10 spans.)"""
 
-    def __init__(self, modes: ModalModel, J: int, n_slots: int, select):
+    def __init__(self, modes: ModalModel, J: int, n_slots: int, first):
         import casadi as ca
 
         self.K, self.J, self.Nv = modes.n_units, int(J), int(n_slots)
-        self.blocks = []  # per family present: (slice in the window's vector, modes per unit)
+        self.n_modes = modes.n_modes
+        base, stride = [], []  # local entry -> window entry at first = 0, and its step per unit
         for fam in modes.families:
             sl = modes.family_slice(fam)
-            if sl.stop > sl.start:
-                self.blocks.append((sl, (sl.stop - sl.start) // self.K))
+            nf = (sl.stop - sl.start) // self.K
+            for j in range(self.J):
+                base += [sl.start + j * nf + i for i in range(nf)]
+                stride += [nf] * nf
         self.data_size = modes.data_sizes[0] if modes.data_sizes else 0
-        self.SEL = ca.reshape(select, self.K, self.Nv * self.J).T  # row s J + j: slot s, its unit j
+        first = ca.reshape(first, 1, self.Nv)
+        self.idx = self._indices(base, stride, first)
+        self.unit_idx = self._indices(list(range(self.J)), [1] * self.J, first)
+        ds = self.data_size
+        self.data_idx = self._indices([j * ds + r for j in range(self.J) for r in range(ds)], [ds] * (ds * self.J),
+                                      first)
+
+    @staticmethod
+    def _indices(base, stride, first):
+        """``base + stride first`` per slot (columns), vectorised (MX, integer values)."""
+        import casadi as ca
+
+        if not base:
+            return ca.MX(0, 1)
+        return ca.vec(ca.mtimes(ca.DM(stride), first) + ca.repmat(ca.DM(base), 1, first.size2()))
 
     def gather(self, v):
         """Window vector (n_modes x 1) -> the slots' local vectors (n_local x Nv)."""
         import casadi as ca
 
-        out = [ca.reshape(ca.mtimes(ca.reshape(v[sl], nf, self.K), self.SEL.T), nf * self.J, self.Nv)
-               for sl, nf in self.blocks]
-        return ca.vertcat(*out)
+        return ca.reshape(v[self.idx], self.idx.numel() // self.Nv, self.Nv)
 
     def scatter(self, Q):
-        """The slots' local loads (n_local x Nv) -> their sum on the window's modes."""
+        """The slots' local loads (n_local x Nv) -> their sum on the window's modes: the
+        transpose of :meth:`gather` (an indexed add, slot after slot)."""
         import casadi as ca
 
-        out, row = [], 0
-        for _, nf in self.blocks:
-            R = ca.reshape(Q[row:row + nf * self.J, :], nf, self.J * self.Nv)
-            out.append(ca.vec(ca.mtimes(R, self.SEL)))
-            row += nf * self.J
-        return ca.vertcat(*out)
+        v = ca.MX.sym("v", self.n_modes)
+        return ca.jtimes(v[self.idx], v, ca.vec(Q), True)
 
     def unit_data(self, V, start, length, H_g, shape_data):
         """Per slot (columns) ``[V, start, length, H_g, shape_data]`` of its own units."""
         import casadi as ca
 
-        cols = [ca.reshape(ca.mtimes(self.SEL, x), self.J, self.Nv) for x in (start, length, H_g)]
-        D = ca.reshape(shape_data, self.data_size, self.K)
-        sd = ca.reshape(ca.mtimes(D, self.SEL.T), self.data_size * self.J, self.Nv)
+        cols = [ca.reshape(x[self.unit_idx], self.J, self.Nv) for x in (start, length, H_g)]
+        sd = ca.reshape(shape_data[self.data_idx], self.data_size * self.J, self.Nv) if self.data_size else \
+            ca.MX(0, self.Nv)
         return ca.vertcat(ca.repmat(V, 1, self.Nv), *cols, sd)
 
 
