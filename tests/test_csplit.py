@@ -14,7 +14,7 @@ import pytest
 
 import re
 
-from maglev_ctrl.simulation.codegen import LOOP_FLAGS, unit_flags
+from maglev_ctrl.simulation.codegen import LONG_FUNCTION, LOOP_FLAGS, STRAIGHT_FLAGS, unit_flags
 from maglev_ctrl.simulation.csplit import split_source
 
 needs_cc = pytest.mark.skipif(shutil.which("gcc") is None, reason="no gcc on this machine")
@@ -111,14 +111,18 @@ def test_loop_units_with_their_lighter_options_compute_the_function(tmp_path, mo
     fun = _function()
     fun.generate("f.c")
     units = split_source((tmp_path / "f.c").read_text(), 3, min_lines=10)
-    assert unit_flags("gcc", ["-O2", "-march=x"], False) == ["-O2", "-march=x"]  # straight-line: the library's
+    # straight-line code: the library's options (a long function: the value numbering's
+    # shorter alias walk after them)
+    assert unit_flags("gcc", ["-O2", "-march=x"], False) == ["-O2", "-march=x"]
+    assert unit_flags("gcc", ["-O2", "-march=x"], False, LONG_FUNCTION) in (["-O2", "-march=x"],
+                                                                            ["-O2", "-march=x", *STRAIGHT_FLAGS])
     assert unit_flags("gcc", ["-O1"], True) == ["-O1"]  # a library not built at -O2 keeps its options
     # loop code: the lighter options in place of -O2 where gcc takes them, the processor's kept
     assert unit_flags("gcc", ["-O2", "-march=x"], True) in (["-O2", "-march=x"], [*LOOP_FLAGS, "-march=x"])
     objects = []
     for k, unit in enumerate(units):
         (tmp_path / f"u{k}.c").write_text(unit.text)
-        flags = unit_flags("gcc", ["-O2"], unit.loops)  # LOOP_FLAGS where gcc takes them
+        flags = unit_flags("gcc", ["-O2"], unit.loops, LONG_FUNCTION)  # LOOP_FLAGS, STRAIGHT_FLAGS where gcc takes them
         subprocess.run(["gcc", *flags, "-fPIC", "-c", "-o", f"u{k}.o", f"u{k}.c"], check=True)
         objects.append(f"u{k}.o")
     subprocess.run(["gcc", "-shared", "-o", "split.so", *objects, "-lm"], check=True)

@@ -96,6 +96,17 @@ UNFUSED_FLAG = "-ffp-contract=off"  # with it: no fused multiply-add, the portab
 # the slow mixed AVX/SSE state, and the nonlinear kernel took 6x as long; its compile time
 # is within the noise (2.1-2.7 against 2.5-3.0 s for the train kernel's loop unit)
 LOOP_FLAGS = ("-O1", "-ftree-loop-vectorize", "-fvect-cost-model=very-cheap", "-fexpensive-optimizations")
+# added to a unit of straight-line code (csplit.Unit: CasADi's SX functions) built at
+# OPTIMIZE that holds a function of LONG_FUNCTION lines or more: gcc's value numbering walks
+# the aliasing stores of a load up to 1000 times by default, and in one basic block of
+# thousands of stores through the work pointers that walk grows with the square of its
+# length (``-ftime-report``: a fifth of gcc's time, "alias stmt walking"); with 200, the
+# critical unit of the mixed layout's simple + FE kernel (the rows of 90 modes, 7.6
+# thousand lines) took 2.3-3.1 against 3.3-4.8 s.  The vehicle's rates and forces (2-3
+# thousand lines, the hot functions) keep the default: with the limit everywhere the
+# Sec. 5.3 train's kernel was 3 % slower
+STRAIGHT_FLAGS = ("--param=sccvn-max-alias-queries-per-access=200",)
+LONG_FUNCTION = 5000
 
 
 class CompileWarning(UserWarning):
@@ -185,12 +196,16 @@ def _accepts(cc: str, flags: tuple[str, ...]) -> bool:
     return out.returncode == 0
 
 
-def unit_flags(cc: str, flags: list[str], loops: bool) -> list[str]:
+def unit_flags(cc: str, flags: list[str], loops: bool, longest: int = 0) -> list[str]:
     """The options of one translation unit of a split file built with ``flags`` (the
     optimisation level first): a unit of loop code built at :data:`OPTIMIZE` gets
-    :data:`LOOP_FLAGS` in place of it when the compiler takes them."""
+    :data:`LOOP_FLAGS` in place of it, a unit of straight-line code whose ``longest``
+    function has :data:`LONG_FUNCTION` lines or more :data:`STRAIGHT_FLAGS` after it, when
+    the compiler takes them."""
     if loops and flags and flags[0] == OPTIMIZE and _accepts(cc, LOOP_FLAGS):
         return [*LOOP_FLAGS, *flags[1:]]
+    if not loops and longest >= LONG_FUNCTION and flags and flags[0] == OPTIMIZE and _accepts(cc, STRAIGHT_FLAGS):
+        return [*flags, *STRAIGHT_FLAGS]
     return list(flags)
 
 
@@ -258,8 +273,9 @@ def _compile_split(cc: str, src: Path, lib: Path, flags: list[str]) -> subproces
         unit = src.with_name(f"{src.stem}_unit{k}.c")
         unit.write_text(part.text)
         units.append(unit)
-    procs = [subprocess.Popen([cc, *unit_flags(cc, flags, part.loops), "-fPIC", "-c", "-o", str(u.with_suffix(".o")),
-                               str(u)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    procs = [subprocess.Popen([cc, *unit_flags(cc, flags, part.loops, part.longest), "-fPIC", "-c", "-o",
+                               str(u.with_suffix(".o")), str(u)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                              text=True)
              for u, part in zip(units, parts)]
     errors = [p.communicate()[1] for p in procs]
     if any(p.returncode for p in procs):
@@ -297,6 +313,7 @@ def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE,
     meta = {"name": name, "library_size": lib.stat().st_size, "library_sha256": _sha256(lib),
             "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": [*flags, *CFLAGS],
             "loop_units_cflags": unit_flags(cc, flags, True) if split else None,
+            "long_straight_units_cflags": unit_flags(cc, flags, False, LONG_FUNCTION) if split else None,
             "source_sha256": _sha256(src), "builds": builds + 1,
             "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     with _WRITE_LOCK:  # atomic_write reads the process umask by setting it: one writer at a time

@@ -43,10 +43,12 @@ _CONSTANT = re.compile(r"^static const casadi_real (casadi_c\d+)\[")
 
 
 class Unit(NamedTuple):
-    """One translation unit: its C text, and whether it holds the functions with loops
-    (the caller's lighter options) rather than the straight-line ones."""
+    """One translation unit: its C text, whether it holds the functions with loops (the
+    caller's lighter options) rather than the straight-line ones, and the lines of its
+    longest function."""
     text: str
     loops: bool
+    longest: int = 0
 
 
 def _functions(lines: list[str], start: int) -> list[tuple[int, int, str, str]] | None:
@@ -152,13 +154,14 @@ def split_source(text: str, parts: int, min_lines: int = 2000) -> list[Unit] | N
     decls = [f"int {name}({params});" for _, _, name, params in funcs]
     units = []
     for u in range(parts):
-        body = []
+        body, longest = [], 0
         for k, (begin, end, name, _) in enumerate(funcs):
             if home[k] == u:
                 body += [lines[begin][len("static "):]] + lines[begin + 1:end] + [""]
+                longest = max(longest, end - begin)
         if u and not body:
             continue
         own = body + (lines[tail:] if u == 0 else [])
         head = _without_unused_constants(prelude if u == 0 else other_prelude, "\n".join(own))
-        units.append(Unit("\n".join(head + decls + [""] + own), kinds[u]))
+        units.append(Unit("\n".join(head + decls + [""] + own), kinds[u], longest))
     return units if len(units) > 1 else None
