@@ -902,7 +902,7 @@ class CoupledModel:
         return fun
 
 
-_PRODUCTS: dict = {}  # (rows, columns, transposed) -> RailRows.product_function
+_PRODUCTS: dict = {}  # (block rows, block columns, rows read, transposed) -> RailRows.product_function
 
 
 class RailRows:
@@ -1112,14 +1112,14 @@ class RailRows:
                          self._unpack(D)[1], twist)
         return ca.sum2(Z), ca.sum2(Y)
 
-    def motion_of(self, D, Sq, Sqd, twist: bool | None = None):
+    def motion_of(self, D, Sq, Sqd):
         """The rail motion of one stage that needs no ``q''`` from the :meth:`products` of
         ``q`` and ``q'``: ``(rz_m, ry_m, rz_s, rzd_s, acc_s, rzd_m)``: the vertical and
         lateral rail displacement under the magnets, the vertical displacement and velocity
         under the sensors, the sensors' acceleration without its ``phi q''`` term
         (``2 V phi' q' + V^2 phi'' q``) and, for kinds that read it, the rail velocity
-        under the magnets (else None); ``twist`` None: as ``torsion_coupling`` says."""
-        twist = self.twist if twist is None else twist
+        under the magnets (else None)."""
+        twist = self.twist
         rz_m, ry_m = self._rail(D, "m", [(0, Sq)], twist)
         rzd_m = self._rail(D, "m", [(0, Sqd), (1, Sq)], twist)[0] if self.rate else None
         if not self.orders["s"]:
@@ -1160,7 +1160,8 @@ class RailRows:
     def load_maps(self, R, D, mode_hg):
         """The maps ``(load_z, load_y)`` (n_magnets x n_modes) whose transposes turn magnet
         forces into modal loads (the twist always in; ``mode_hg`` the H_g of each mode's
-        unit, a row): the matrices of :meth:`loads`."""
+        unit, a row): the matrices of the loads :meth:`load_sensitivities` and
+        :meth:`block_loads` give."""
         _, _, on = self._unpack(D)
         mask = ca.SX(len(self.x["m"]), self.modes.n_modes)
         for u, iu in enumerate(self.units):
