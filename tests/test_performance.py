@@ -225,3 +225,26 @@ def test_single_blas_thread_limits_and_restores():
     after = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
     assert inside and set(inside) == {1}
     assert after == before
+
+
+def test_block_recursion_is_the_written_recursion():
+    """The ground phase's block recursion (CasADi's evaluation of the function that is
+    compiled) against the recursion written out in NumPy, block by block: the same values
+    bit for bit over a whole call of K steps, the step inputs passed through unchanged."""
+    from maglev_ctrl.simulation.ground_map import BlockRecursion
+    m, K = 5, BlockRecursion.K
+    rng = np.random.default_rng(3)
+    s0, Q, C = rng.standard_normal(4 * m), rng.standard_normal((4 * m, K)), 0.5 * rng.standard_normal(16 * m)
+    S = np.asarray(BlockRecursion.function(m, K)(s0, Q, C))
+    Mu, C0, Ch, C1 = (C[4 * m * k:4 * m * (k + 1)].reshape(m, 4) for k in range(4))
+
+    def times(c, v):  # block-diagonal product: v holds (a, b) of block b at 2b, 2b + 1
+        a, b = v[0::2], v[1::2]
+        return np.ravel(np.column_stack([c[:, 0] * a + c[:, 1] * b, c[:, 2] * a + c[:, 3] * b]))
+
+    z, p = s0[:2 * m], s0[2 * m:]
+    for k in range(K):
+        ph, p1 = Q[:2 * m, k], Q[2 * m:, k]
+        z = times(Mu, z) + (times(C0, p) + times(Ch, ph) + times(C1, p1))
+        p = p1
+        assert np.array_equal(S[:2 * m, k], z) and np.array_equal(S[2 * m:, k], p1), k

@@ -45,9 +45,9 @@ __all__ = ["HalfModalMap", "half_modal_map", "BlockRecursion", "block_recursion"
 
 class BlockRecursion:
     """The modal recursion of the ground phase for ``m`` independent 2x2 blocks (state rows
-    ``2b, 2b + 1``), as a compiled CasADi function of :data:`K` steps chained by
-    ``mapaccum``; all coefficients are runtime data, so one compiled function serves every
-    vehicle with the same number of blocks.
+    ``2b, 2b + 1``), as a compiled CasADi function of :data:`K` steps; all coefficients are
+    runtime data, so one compiled function serves every vehicle with the same number of
+    blocks.
 
     Step k reads ``p_2k`` (carried), ``p_2k+1`` and ``p_2k+2`` (the modal image of the
     inputs at the step's start, middle and end) and computes
@@ -66,21 +66,27 @@ class BlockRecursion:
     def function(m: int, K: int) -> ca.Function:
         """The CasADi function ``(s0 (4m), Q (4m x K), C (16m)) -> S (4m x K)``, S the carried
         states after each step; C holds the blocks of Mu, C0, Ch, C1 (4m values each,
-        block b's ``(c11, c12, c21, c22)`` at ``4b``)."""
-        s, q, c = ca.SX.sym("s", 4 * m), ca.SX.sym("q", 4 * m), ca.SX.sym("c", 16 * m)
+        block b's ``(c11, c12, c21, c22)`` at ``4b``).
+
+        One 2x2 block's update is a small function mapped over the m blocks (a loop in the
+        generated code, whose size does not grow with m), and the K steps are a chain of
+        calls that all read the one C (a ``mapaccum`` would first copy C for every step:
+        16 m K values per call).  Against one unrolled step chained by ``mapaccum``: the
+        same values bit for bit (the same products and sums in the same order), 0.14
+        against 1.0 s of gcc time and 49 against 66-70 us per 64 steps for 73 blocks."""
         n = 2 * m
-
-        def blocks(k, v):  # block-diagonal matrix number k times v (2m)
-            cc, a, b = c[4 * m * k:4 * m * (k + 1)], v[0::2], v[1::2]
-            out = ca.SX.zeros(n)
-            out[0::2], out[1::2] = cc[0::4] * a + cc[1::4] * b, cc[2::4] * a + cc[3::4] * b
-            return out
-
-        z = blocks(0, s[:n]) + (blocks(1, s[n:]) + blocks(2, q[:n]) + blocks(3, q[n:]))  # Mu z + w
-        step = ca.Function("ground_block_step", [s, q, c], [ca.vertcat(z, q[n:])])
-        acc = step.mapaccum("ground_blocks", K, [0], [0])
+        s, q, c = ca.MX.sym("s", 4 * m), ca.MX.sym("q", 4 * m), ca.MX.sym("c", 16 * m)
+        pair = lambda v: ca.reshape(v, 2, m)  # column b: rows 2b, 2b + 1
+        quad = lambda k: ca.reshape(c[4 * m * k:4 * m * (k + 1)], 4, m)  # column b: block b of matrix k
+        Z = _block_update().map(m, "serial")(pair(s[:n]), pair(s[n:]), pair(q[:n]), pair(q[n:]),
+                                              *(quad(k) for k in range(4)))
+        step = ca.Function("ground_block_step", [s, q, c], [ca.vertcat(ca.vec(Z), q[n:])])
         S0, Q, C = ca.MX.sym("s0", 4 * m), ca.MX.sym("Q", 4 * m, K), ca.MX.sym("C", 16 * m)
-        return ca.Function(f"ground_blocks_{m}_{K}", [S0, Q, C], [acc(S0, Q, C)], ["s0", "Q", "C"], ["S"])
+        S, carried = [], S0
+        for col in ca.horzsplit(Q):
+            carried = step(carried, col, C)
+            S.append(carried)
+        return ca.Function(f"ground_blocks_{m}_{K}", [S0, Q, C], [ca.horzcat(*S)], ["s0", "Q", "C"], ["S"])
 
     def _buffers(self):
         got = getattr(self._local, "got", None)
@@ -108,6 +114,19 @@ class BlockRecursion:
             ev()
             if k < K:
                 S[j + 1:] = spad[:k]
+
+
+def _block_update() -> ca.Function:
+    """One block's ``z+ = Mu z + (C0 p_2k + Ch p_2k+1 + C1 p_2k+2)`` (2 values each, the
+    blocks' 4 coefficients ``(c11, c12, c21, c22)``)."""
+    z, p, ph, p1 = (ca.SX.sym(x, 2) for x in ("z", "p", "ph", "p1"))
+    cm, c0, ch, c1 = (ca.SX.sym(x, 4) for x in ("cm", "c0", "ch", "c1"))
+
+    def times(cc, v):
+        return ca.vertcat(cc[0] * v[0] + cc[1] * v[1], cc[2] * v[0] + cc[3] * v[1])
+
+    zz = times(cm, z) + (times(c0, p) + times(ch, ph) + times(c1, p1))
+    return ca.Function("ground_block", [z, p, ph, p1, cm, c0, ch, c1], [zz])
 
 
 _RECURSIONS: dict = {}  # m -> BlockRecursion, None, or the codegen.Build under way
@@ -146,18 +165,13 @@ def _wanted(compiled: bool | None) -> bool:
     return codegen.compiler_available() is not None if compiled is None else bool(compiled)
 
 
-GROUND_OPTIMIZE = "-O1"
-
-
 def _request(m: int) -> codegen.Build:
     K = BlockRecursion.K
     fun = BlockRecursion.function(m, K)
     h = hashlib.sha256(fun.serialize().encode())
     h.update(f"{ca.__version__}|{sys.platform}|{sys.implementation.cache_tag}".encode())
     name = f"maglev_ground_{h.hexdigest()[:16]}_{m}_{K}"
-    # -O1: 0.8 s to compile against 2.4 s at -O2, for a recursion 14 % slower (58 against
-    # 51 us per 64 steps; about 1 % of a base-case run), so that a first run's compiles fit
-    return codegen.request(fun, name, f"ground-phase recursion of {m} 2x2 blocks", optimize=GROUND_OPTIMIZE)
+    return codegen.request(fun, name, f"ground-phase recursion of {m} 2x2 blocks")
 
 
 class HalfModalMap(HalfStepInputs):
