@@ -360,8 +360,9 @@ def test_a_process_waiting_on_the_lock_gets_the_entry_built_in_the_background(ca
 @needs_cc
 def test_meanwhile_requests_start_once_the_first_compiler_runs(cache, tmp_path, monkeypatch):
     """``meanwhile(start)``: the library waited for in the block starts compiling first,
-    then ``start`` requests the other one, whose build overlaps it; with every entry
-    cached nothing waits and ``start`` is called at the end of the block, once."""
+    then ``start`` requests the other one, whose build overlaps it, and the ``idle`` work
+    follows it in the wait; with every entry cached nothing waits, ``start`` is called at
+    the end of the block, once, and the ``idle`` work not at all."""
     log = tmp_path / "builds.log"
     monkeypatch.setenv("CC", str(_wrapper(tmp_path, log)))
     fun, fun2 = make_fun(), _second_fun("cache_test_fun2")
@@ -370,18 +371,19 @@ def test_meanwhile_requests_start_once_the_first_compiler_runs(cache, tmp_path, 
     def start():
         calls.append((time.time(), codegen.request(fun2, "cache_test_fun2")))
 
-    with codegen.meanwhile(start):
+    idle = []
+    with codegen.meanwhile(start, idle=(lambda: idle.append(len(calls)),)):
         f = codegen.compiled(fun, NAME)
-        assert len(calls) == 1  # called while waiting for the compiler
+        assert len(calls) == 1 and idle == [1]  # called while waiting for the compiler, idle after start
     assert len(calls) == 1 and f.is_a("External") and calls[0][1].result().is_a("External")
     events = [(k, float(t)) for k, t in (ln.split() for ln in log.read_text().splitlines())]
     assert [k for k, _ in events] == ["start", "start", "end", "end"]  # two builds, overlapping
     assert calls[0][0] < events[2][1]  # requested from within the wait, before the first build ended
 
-    with codegen.meanwhile(start):  # both cached: nothing waits
+    with codegen.meanwhile(start, idle=(lambda: idle.append(len(calls)),)):  # both cached: nothing waits
         assert codegen.compiled(fun, NAME).is_a("External")
         assert len(calls) == 1
-    assert len(calls) == 2 and calls[1][1].result().is_a("External")
+    assert len(calls) == 2 and calls[1][1].result().is_a("External") and idle == [1]  # idle: not called
     assert log.read_text().count("start") == 2
     assert _meta(cache)["builds"] == 1 and json.loads((cache / "cache_test_fun2.json").read_text())["builds"] == 1
 

@@ -38,14 +38,13 @@ from dataclasses import asdict, dataclass
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-from scipy.signal import butter, sosfiltfilt
 
 from ..config.params import ParameterError, Params
 from .comfort import sperling_index, weighted_rms
 
 __all__ = [
     "CodeCheck", "DesignLimits", "determinant_length", "dynamic_factor", "deck_acceleration_cutoff",
-    "lowpass_zero_phase", "check_deck_acceleration", "check_deflection", "check_deck_twist",
+    "filters", "lowpass_zero_phase", "check_deck_acceleration", "check_deflection", "check_deck_twist",
     "check_vehicle_acceleration", "check_ride_indices", "check_dynamic_amplification", "check_gap_margin",
     "code_checks", "format_checks", "CHECK_KEYS", "governing", "check_summary", "checks_from_summary",
     "plot_check_envelope",
@@ -149,14 +148,23 @@ def lowpass_zero_phase(t: Any, signal: Any, f_cut: float, order: int) -> np.ndar
     sos = _lowpass_sos(order, f_cut / nyq).copy()  # (the filter takes a writable array)
     # mirror ('even') extension at the ends: the default odd extension pins the filtered end
     # samples to the unfiltered ones, which would carry out-of-band content into the peak
-    return sosfiltfilt(sos, x, axis=0, padtype="even")
+    return filters()[1](sos, x, axis=0, padtype="even")
+
+
+def filters():
+    """``(butter, sosfiltfilt)`` of ``scipy.signal``, imported on first use: the import
+    takes most of a second (it loads ``scipy.stats`` too), which a command that runs no
+    check need not pay and a first run can pay while its compilers run."""
+    from scipy.signal import butter, sosfiltfilt
+
+    return butter, sosfiltfilt
 
 
 @functools.lru_cache(maxsize=32)
 def _lowpass_sos(order: int, wn: float) -> np.ndarray:
     """The Butterworth low-pass of ``order`` at ``wn`` (fraction of the Nyquist frequency) as
     second-order sections, designed once per order and cut-off in a process."""
-    return butter(order, wn, btype="low", output="sos")
+    return filters()[0](order, wn, btype="low", output="sos")
 
 
 def _peak(a: Any) -> float:

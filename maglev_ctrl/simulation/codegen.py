@@ -347,19 +347,21 @@ _LOCAL = threading.local()  # the calls of the innermost `meanwhile` block of th
 
 
 @contextlib.contextmanager
-def meanwhile(*starts):
+def meanwhile(*starts, idle=()):
     """Within the block, the first wait for a compiler (:meth:`Build.result` or
     :func:`compiled` of a library being built) first calls ``starts`` (functions that
     request other libraries with :func:`request`), so that their compilers run beside the
-    one waited for; the calls not made by the end of the block are made then.  They run in
-    the waiting thread, in the order given."""
+    one waited for; the calls not made by the end of the block are made then.  The
+    ``idle`` functions (work the caller needs later anyway, e.g. an import) are called
+    only in such a wait, after ``starts``: with every library cached nothing waits and
+    they are not called.  All run in the waiting thread, in the order given."""
     outer = getattr(_LOCAL, "todo", None)
-    _LOCAL.todo = todo = list(starts)
+    _LOCAL.todo = todo = (list(starts), list(idle))
     try:
         yield
         _LOCAL.todo = None
-        while todo:
-            todo.pop(0)()
+        while todo[0]:
+            todo[0].pop(0)()
     finally:
         _LOCAL.todo = outer
 
@@ -367,8 +369,9 @@ def meanwhile(*starts):
 def _start_meanwhile() -> None:
     todo, _LOCAL.todo = getattr(_LOCAL, "todo", None), None  # none of them waits for itself
     try:
-        while todo:
-            todo.pop(0)()
+        for calls in todo or ():
+            while calls:
+                calls.pop(0)()
     finally:
         _LOCAL.todo = todo
 

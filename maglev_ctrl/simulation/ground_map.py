@@ -35,7 +35,6 @@ import weakref
 
 import casadi as ca
 import numpy as np
-from scipy.signal import lfilter
 
 from . import codegen
 from .kernel import GroundSolver, HalfStepInputs
@@ -286,6 +285,8 @@ class HalfModalMap(HalfStepInputs):
     def _filter(self, W: np.ndarray, S: np.ndarray) -> None:
         """The recursion ``z+ = mu z + w`` (W: n x nz) without compiled code: a first-order
         filter per real mode and one complex one per pair, into ``S[1:, :nz]``."""
+        from scipy.signal import lfilter  # (imported on use: see analysis.code_checks.filters)
+
         z0, p0 = S[0, :self.nz], self.p0
         for i, mu in enumerate(self.mu_r[:self.nr]):
             S[1:, i] = lfilter([1.0], [1.0, -mu], W[:, i], zi=[mu * z0[i]])[0]

@@ -34,6 +34,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..analysis.code_checks import filters
 from ..config.params import Params
 from ..config.scenario import Scenario
 from ..guideway.irregularity import IrregularityProfile, load_profile
@@ -182,8 +183,10 @@ class Simulation:
     def _compiled_parts(self, h: float) -> tuple[dict, object]:
         """The :meth:`window_kernels` and the ground phase, their libraries compiled side by
         side: once the coupled kernel (the longest compile) is being compiled, the ground
-        phase and the irregularity evaluators request theirs (:func:`.codegen.meanwhile`);
-        then it waits for all (so that a result's ``build_s`` holds every compile)."""
+        phase and the irregularity evaluators request theirs (:func:`.codegen.meanwhile`),
+        and the design checks' filters are imported while the compilers run (with every
+        library cached, when the checks first use them); then it waits
+        for all (so that a result's ``build_s`` holds every compile)."""
         plan, ground = self.plan, []
 
         def start_others() -> None:
@@ -192,7 +195,8 @@ class Simulation:
                                          {r.column for r in self.iface.rail_inputs}))
             self.inputs.prepare()
 
-        with codegen.meanwhile(start_others):
+        # a run with a girder checks it (the checks' filters: an import of most of a second)
+        with codegen.meanwhile(start_others, idle=(filters,) if self.layout else ()):
             kernels = self.window_kernels()
         ground[0].wait_built()
         self.inputs.prepare(wait=True)
