@@ -1,7 +1,7 @@
 """Speed of the coupled time simulation against the targets of the speed issue, every
 ratio against a baseline measured in the same run on the same machine.
 
-    python benchmarks/bench_simulate.py [--quick] [--repeat N] [--json FILE]
+    python benchmarks/bench_simulate.py [--quick] [--repeat N] [--first-repeat N] [--json FILE]
 
 Cases (3D vehicle, the parameter files' values):
 
@@ -19,7 +19,8 @@ Cases (3D vehicle, the parameter files' values):
 * the first run in a fresh process with an empty code cache (target <= 10 s for any
   layout: the base case, the Sec. 5.3 train on one span and on 10 spans, one vehicle over
   10 spans, a 3-span continuous FE girder, a mixed layout of simple spans and that
-  girder), the number of coupled-step libraries one cache holds after the base case, a k4
+  girder; ``--first-repeat`` runs of each, 3 by default, the median against the target),
+  the number of coupled-step libraries one cache holds after the base case, a k4
   sweep, the train and the 10-span layout, and the build of the coupled model in a fresh
   process with the code in the cache (target <= 1 s);
 * one vehicle over 10 spans at 40 km/h: wall time against simulated time (target
@@ -148,6 +149,8 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="one repetition; no irregular baseline, 10-span or "
                                                          "empty-cache cases")
     ap.add_argument("--repeat", type=int, default=5, help="repetitions of each timed run (median)")
+    ap.add_argument("--first-repeat", type=int, default=3,
+                    help="first runs with an empty code cache per layout (median; fastest and slowest shown)")
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     ap.add_argument("--readme", metavar="FILE", help="regenerate the Performance table in this README")
     ap.add_argument("--sweep-json", metavar="FILE", help="bench_sweep.py --json output to add to the table")
@@ -213,7 +216,7 @@ def main() -> int:
         row("base case through CasADi's virtual machine (no compiled code) / compiled", t_vm, "s", "", t_vm / t_norm,
             None, c_vm, c_vm / c_norm)
     if not a.quick:
-        first_runs()
+        first_runs(a.first_repeat)
         shared_kernels()
         long_run(rep)
     magnet_and_delay(rep)
@@ -324,18 +327,28 @@ _CPU = ("sum(getattr(resource.getrusage(w), f) for w in (resource.RUSAGE_SELF, r
         "for f in ('ru_utime', 'ru_stime'))")
 
 
-def first_runs() -> None:
+def first_runs(repeat: int) -> None:
     """The first run of each layout of :data:`FIRST_RUNS` in a fresh process with an empty
     code cache: its imports, set-up, compiles and the run, wall time against the target
-    (the CPU time, the C compilers' included, is larger: they run side by side)."""
-    for label, line in FIRST_RUNS.items():
-        with tempfile.TemporaryDirectory() as empty:
-            first = child(_PRELUDE + line + "\nSimulation(sc).run(); OUT = {'wall_s': time.perf_counter() - t0, "
-                          f"'cpu_s': {_CPU}}}", {"MAGLEV_CTRL_CACHE": empty})
+    (the CPU time, the C compilers' included, is larger: they run side by side).  Each
+    layout ``repeat`` times, in rounds over all layouts (a drift of the machine's speed
+    spreads over all of them), the median against the target and the fastest and slowest
+    in the row."""
+    times: dict[str, list[tuple[float, float]]] = {label: [] for label in FIRST_RUNS}
+    for _ in range(repeat):
+        for label, line in FIRST_RUNS.items():
+            with tempfile.TemporaryDirectory() as empty:
+                first = child(_PRELUDE + line + "\nSimulation(sc).run(); OUT = {'wall_s': time.perf_counter() - t0, "
+                              f"'cpu_s': {_CPU}}}", {"MAGLEV_CTRL_CACHE": empty})
+            times[label].append((first["wall_s"], first["cpu_s"]))
+    for label, got in times.items():
+        walls = [w for w, _ in got]
+        wall, cpu = statistics.median(walls), statistics.median(c for _, c in got)
+        spread = f"median of {len(got)}: {min(walls):.1f}-{max(walls):.1f} s; " if len(got) > 1 else ""
         # the target is the time a user waits; the CPU time, with the compilers that run
         # side by side on the cores, is shown beside it
-        row(f"{label}, first run, fresh process, empty code cache (CPU: with the C compilers)", first["wall_s"],
-            "s", "<= 10 s", None, first["wall_s"] <= 10.0, first["cpu_s"])
+        row(f"{label}, first run, fresh process, empty code cache ({spread}CPU: with the C compilers)", wall,
+            "s", "<= 10 s", None, wall <= 10.0, cpu)
 
 
 def shared_kernels() -> None:
