@@ -185,8 +185,8 @@ class Simulation:
         side: once the coupled kernel (the longest compile) is being compiled, the ground
         phase and the irregularity evaluators request theirs (:func:`.codegen.meanwhile`),
         and the design checks' filters are imported while the compilers run (with every
-        library cached, when the checks first use them); then it waits
-        for all (so that a result's ``build_s`` holds every compile)."""
+        library cached, when the checks first use them); then it waits for all (so that a
+        result's ``build_s`` holds every compile)."""
         plan, ground = self.plan, []
 
         def start_others() -> None:
