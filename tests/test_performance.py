@@ -227,15 +227,17 @@ def test_single_blas_thread_limits_and_restores():
     assert after == before
 
 
-def test_block_recursion_is_the_written_recursion():
+@pytest.mark.parametrize("m", [0, 1, 5])
+def test_block_recursion_is_the_written_recursion(m):
     """The ground phase's block recursion (CasADi's evaluation of the function that is
     compiled) against the recursion written out in NumPy, block by block: the same values
-    bit for bit over a whole call of K steps, the step inputs passed through unchanged."""
+    bit for bit over a whole call of K steps, the step inputs passed through unchanged (a
+    vehicle without states, m = 0, has an empty one)."""
     from maglev_ctrl.simulation.ground_map import BlockRecursion
-    m, K = 5, BlockRecursion.K
+    K = BlockRecursion.K
     rng = np.random.default_rng(3)
     s0, Q, C = rng.standard_normal(4 * m), rng.standard_normal((4 * m, K)), 0.5 * rng.standard_normal(16 * m)
-    S = np.asarray(BlockRecursion.function(m, K)(s0, Q, C))
+    S = np.asarray(BlockRecursion.function(m, K)(s0, Q, C)).reshape(4 * m, K)
     Mu, C0, Ch, C1 = (C[4 * m * k:4 * m * (k + 1)].reshape(m, 4) for k in range(4))
 
     def times(c, v):  # block-diagonal product: v holds (a, b) of block b at 2b, 2b + 1

@@ -78,7 +78,7 @@ class BlockRecursion:
         pair = lambda v: ca.reshape(v, 2, m)  # column b: rows 2b, 2b + 1
         quad = lambda k: ca.reshape(c[4 * m * k:4 * m * (k + 1)], 4, m)  # column b: block b of matrix k
         Z = _block_update().map(m, "serial")(pair(s[:n]), pair(s[n:]), pair(q[:n]), pair(q[n:]),
-                                              *(quad(k) for k in range(4)))
+                                              *(quad(k) for k in range(4))) if m else ca.MX(2, 0)  # m = 0: no state
         step = ca.Function("ground_block_step", [s, q, c], [ca.vertcat(ca.vec(Z), q[n:])])
         S0, Q, C = ca.MX.sym("s0", 4 * m), ca.MX.sym("Q", 4 * m, K), ca.MX.sym("C", 16 * m)
         S, carried = [], S0
