@@ -260,6 +260,10 @@ def write_readme(path: Path, load0: float, load1: float, sweep: dict | None) -> 
                      f"{g(r['cpu_ratio'])} | {r['target']} | {verdicts} |")
     if sweep:
         means = ", means of the order parallel, one process, one process, parallel" if sweep.get("abba") else ""
+        rounds = sweep.get("round_speedups") or []
+        if len(rounds) > 1:
+            means += (f"; the median of {len(rounds)} such measurements "
+                      f"({', '.join(f'{x:.2f}x' for x in rounds)})")
         lines.append(f"| sweep of {sweep['runs']} runs (Sec. 5.3 train, 3D), {sweep['workers']} workers against one "
                      f"process{means} (load average {sweep['load_average_end']:.1f} at its end) | "
                      f"{sweep['parallel_s']:.1f} s against {sweep['serial_s']:.1f} s | | "
