@@ -250,3 +250,53 @@ def test_block_recursion_is_the_written_recursion(m):
         z = times(Mu, z) + (times(C0, p) + times(Ch, ph) + times(C1, p1))
         p = p1
         assert np.array_equal(S[:2 * m, k], z) and np.array_equal(S[2 * m:, k], p1), k
+
+
+def test_vehicles_at_rest_on_a_smooth_track_are_recorded_at_once(monkeypatch):
+    """On a smooth track the vehicles wait exactly at rest before their first span: the
+    ground phase records those steps as rest at once (Recorder.vehicle_at_rest) instead of
+    running the map on zero inputs. Every channel and summary equals the run through the
+    map bit for bit (one vehicle, and three whose rests end at different steps)."""
+    from maglev_ctrl.simulation import assemble
+    from maglev_ctrl.simulation.kernel import HalfStepInputs
+
+    rests = []
+    at_rest = assemble.Recorder.vehicle_at_rest
+    monkeypatch.setattr(assemble.Recorder, "vehicle_at_rest",
+                        lambda self, i, n0, n: (rests.append((i, n0, n)), at_rest(self, i, n0, n))[1])
+    for sc in (load_scenario().replace(grade="none"),
+               load_scenario(overrides={"scenario.irregularity.grade": "none", "scenario.n_vehicles": 3,
+                                        "scenario.vehicle_spacing_m": 30.0})):
+        rests.clear()
+        fast = Simulation(sc).run()
+        assert {i for i, _, _ in rests} == set(range(sc.n_vehicles)) and all(n > 0 for _, _, n in rests)
+        with monkeypatch.context() as m:
+            m.setattr(HalfModalMap, "rest_is_exact", False)
+            m.setattr(GroundSolver, "rest_is_exact", False)
+            plain = Simulation(sc).run()
+        assert set(fast.channels) == set(plain.channels)
+        for name in plain.channels:
+            assert np.array_equal(fast.channels[name], plain.channels[name]), name
+        same = lambda a, b: a == b or (isinstance(a, float) and a != a and b != b)  # noqa: E731
+        assert all(same(fast.summary[k], plain.summary[k]) for k in plain.summary if k not in ("build_s", "run_s"))
+
+
+def test_recorder_rest_is_a_zero_block():
+    """Recorder.vehicle_at_rest gives the recorder what a block of zero outputs gives it:
+    the same extremes (values and times) and magnet validity figure, alone and followed by
+    moving steps whose every value lies above the rest (so the rest sets every minimum)."""
+    from maglev_ctrl.simulation.assemble import Recorder
+
+    sim = Simulation(load_scenario().replace(grade="none"))
+    plan, n_read, n = sim.plan, len(sim.plan.read_outputs), 3000
+    Y = 1e-3 + np.abs(np.random.default_rng(5).standard_normal((n_read, 500))) * 1e-3
+    recs = [Recorder(plan, sim.girder.maps()) for _ in range(2)]
+    recs[0].store_vehicle(0, 0, np.zeros((n_read, n)))
+    recs[1].vehicle_at_rest(0, 0, n)
+    for tail in (False, True):
+        if tail:
+            for rec in recs:
+                rec.store_vehicle(0, n, Y)
+        stats = [rec.stats for rec in recs]
+        assert stats[0] == stats[1] and stats[0], tail
+        assert recs[0].magnets.err == recs[1].magnets.err, tail

@@ -207,6 +207,20 @@ class Recorder:
             self._fed(self._vehicle_ext[i])
         self._batches[i].add(n0, Y)
 
+    def vehicle_at_rest(self, i: int, n0: int, n: int) -> None:
+        """Vehicle i is exactly at rest at steps n0 .. n0 + n - 1 (every output zero): what
+        :meth:`store_vehicle` does with such a block, without the block (the stored
+        histories already are zero; the magnet summary and the extremes see the rest state
+        once, at its first step, as they would)."""
+        if n <= 0:
+            return
+        if self.plan.record:
+            self._fed(self._vehicle_ext[i])
+        self._batches[i].flush()  # the earlier steps first (an equal extreme keeps the earlier time)
+        self.magnets.store(i, n0, np.zeros((len(self.plan.read_outputs), 1)))
+        if self.plan.record:
+            self._vehicle_ext[i].constant(0.0, n0)
+
     def _vehicle_steps(self, i: int, n0: int, Y: np.ndarray) -> None:
         n_rec = len(self.plan.record)
         self.magnets.store(i, n0, Y)

@@ -184,6 +184,8 @@ class HalfModalMap(HalfStepInputs):
     :attr:`GroundSolver.stage_weights <maglev_ctrl.simulation.kernel.GroundSolver>` are
     applied inside the recursion.  :meth:`run` accepts any three input sequences."""
 
+    rest_is_exact = True  # the solver's linear map
+
     def __init__(self, solver, columns, compiled: bool | None = None) -> None:
         mu, V, Vinv = np.asarray(solver.mu), np.asarray(solver.V), np.asarray(solver.Vinv)
         real, pos = _pairs(mu, V)

@@ -35,6 +35,11 @@ class RailInputs:
         self._groups = iface.rail_input_groups()
         self._plan = _evaluation_plan(self._groups)
 
+    @property
+    def is_zero(self) -> bool:
+        """Every input is zero at every time (a smooth track)."""
+        return bool(self.profile.is_zero)
+
     def prepare(self, wait: bool = False) -> None:
         """Start building, in the background, the compiled code the profile will use for
         this object's evaluations (a profile with a ``prepare_many(orders, wait)`` method,

@@ -1194,7 +1194,11 @@ def rail_terms(iface, modes: ModalModel, torsion_coupling: str, V, Xc, Xon, q, q
 class HalfStepInputs:
     """``run_half_steps(x0, U, t0)``: a ground phase's ``run`` with the inputs of n steps
     given once at the 2n + 1 half steps ``t0 + j h / 2`` (U: nu x (2n + 1)), as the run
-    loop evaluates them; the inputs of step k are columns 2k, 2k + 1 and 2k + 2."""
+    loop evaluates them; the inputs of step k are columns 2k, 2k + 1 and 2k + 2.
+    :attr:`rest_is_exact`: a state exactly zero with zero inputs stays exactly zero, and so
+    do its outputs (a linear map; not claimed by the nonlinear or delayed vehicle's step)."""
+
+    rest_is_exact = False
 
     def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
         return self.run(x0, U[:, 0:-1:2], U[:, 1::2], U[:, 2::2], t0)
@@ -1221,6 +1225,8 @@ class GroundSolver(HalfStepInputs):
     (:func:`~maglev_ctrl.simulation.ground_map.half_modal_map`): None compiles when a C
     compiler is available, False never.
     """
+
+    rest_is_exact = True  # a linear map: zero state and inputs give zeros
 
     def __init__(self, model: VehicleModel, h: float, rec_rows: Sequence[int], compiled: bool | None = None):
         A, B = model.A, model.B

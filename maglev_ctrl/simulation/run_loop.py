@@ -140,8 +140,17 @@ class FixedStepLoop:
         return True
 
     def ground_run(self, i: int, n1: int) -> None:
-        """Vehicle i alone on the ground from its current step to n1."""
+        """Vehicle i alone on the ground from its current step to n1.  Exactly at rest with
+        zero inputs (a smooth track before the vehicle's first span) under a linear map, it
+        stays so: the steps are recorded as rest at once."""
         h = self.plan.sc.dt_s
+        if self.done_v[i] < n1 and self.inputs.is_zero and self.ground.rest_is_exact and not self.xv[i].any():
+            self._check()
+            n0 = self.done_v[i]
+            self.rec.vehicle_at_rest(i, n0, n1 - n0)
+            self.done_v[i] = n1  # first: a progress callback may raise KeyboardInterrupt
+            self.progress(n1 - n0)
+            return
         while self.done_v[i] < n1:
             self._check()
             n0 = self.done_v[i]
