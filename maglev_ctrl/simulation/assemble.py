@@ -214,12 +214,10 @@ class Recorder:
         once, at its first step, as they would)."""
         if n <= 0:
             return
-        if self.plan.record:
-            self._fed(self._vehicle_ext[i])
         self._batches[i].flush()  # the earlier steps first (an equal extreme keeps the earlier time)
         self.magnets.store(i, n0, np.zeros((len(self.plan.read_outputs), 1)))
         if self.plan.record:
-            self._vehicle_ext[i].constant(0.0, n0)
+            self._fed(self._vehicle_ext[i]).constant(0.0, n0)
 
     def _vehicle_steps(self, i: int, n0: int, Y: np.ndarray) -> None:
         n_rec = len(self.plan.record)
