@@ -213,6 +213,41 @@ def test_taper_weights_only_the_ramp():
     assert np.array_equal(got[("vertical_left", 2)], ddw * r0 + 2 * dw * r1 + w * r2)
 
 
+class _Counting:
+    """A profile that records the points it is asked for."""
+
+    def __init__(self, profile):
+        self.profile, self.asked = profile, []
+
+    def evaluate_many(self, x, requests):
+        self.asked.append(np.asarray(x, float).copy())
+        return self.profile.evaluate_many(x, requests)
+
+
+def test_taper_does_not_evaluate_before_the_ramp():
+    """Up to the ramp's start the fade-in's weight and its derivatives are exactly 0: the
+    wrapped profile is asked only for the points past ``x0``, the values there equal the
+    Leibniz rule with the weight at every point bit for bit, and every value up to ``x0``
+    is 0 (a call with only such points asks the profile nothing)."""
+    p = irr.IrregularityProfile.synthesize(default_params(), "normal", 2)
+    counting = _Counting(p)
+    tp = TaperedProfile(counting, 10.0, 30.0)
+    x = np.linspace(0.0, 80.0, 5001).reshape(3, -1)  # 0..10 m: before the ramp
+    got = tp.evaluate_many(x, {"vertical_left": 2})
+    assert len(counting.asked) == 1 and counting.asked[0].min() > 10.0
+    assert counting.asked[0].size == int((x > 10.0).sum())
+    r = p.evaluate_many(x, [("vertical_left", o) for o in range(3)])
+    w, dw, ddw = tp.weight(x)
+    r0, r1, r2 = (r[("vertical_left", o)] for o in range(3))
+    for o, ref in enumerate((w * r0, dw * r0 + w * r1, ddw * r0 + 2 * dw * r1 + w * r2)):
+        assert np.array_equal(got[("vertical_left", o)], ref)
+        assert not got[("vertical_left", o)][x <= 10.0].any()
+    counting.asked.clear()
+    before = tp.evaluate_many(np.linspace(-5.0, 10.0, 7), {"lateral_left": 0})
+    assert counting.asked == [] and before[("lateral_left", 0)].shape == (7,)
+    assert not before[("lateral_left", 0)].any()
+
+
 def test_single_blas_thread_limits_and_restores():
     """Inside the block every BLAS library runs one thread; afterwards the previous
     setting is back."""

@@ -58,15 +58,32 @@ class TaperedProfile:
         """Tapered values ``{(channel, order): array}`` at x; ``orders`` maps each channel to
         the highest derivative order needed (or lists ``(channel, order)`` requests).  Past
         the ramp the weight is exactly 1 and its derivatives 0, so only the points on or
-        before the ramp are weighted."""
+        before the ramp are weighted; up to the ramp's start (``x <= x0``) the weight and
+        its derivatives are exactly 0, so the profile is not evaluated there (the rear
+        vehicles of a train wait there: a quarter of the Sec. 5.3 train's points)."""
         x = np.asarray(x, dtype=float)
         if not isinstance(orders, dict):
             top: dict[str, int] = {}
             for ch, o in orders:
                 top[ch] = max(top.get(ch, 0), int(o))
             orders = top
-        r = self._raw(x, [(ch, o) for ch, n in orders.items() for o in range(n + 1)])
+        requests = [(ch, o) for ch, n in orders.items() for o in range(n + 1)]
         if self.length <= 0 or x.size == 0 or x.min() >= self.x0 + self.length:
+            return self._raw(x, requests)
+        flat = x.ravel()
+        live = np.flatnonzero(flat > self.x0)
+        if live.size == flat.size:
+            return self._tapered(x, orders, requests)
+        out = {r: np.zeros(x.shape) for r in requests}
+        if live.size:
+            for r, v in self._tapered(flat[live], orders, requests).items():
+                out[r].ravel()[live] = v
+        return out
+
+    def _tapered(self, x: np.ndarray, orders: dict[str, int], requests: list[tuple[str, int]]) -> dict:
+        """:meth:`evaluate_many` at points that are all past the ramp's start."""
+        r = self._raw(x, requests)
+        if x.min() >= self.x0 + self.length:
             return r
         flat = x.ravel()
         ramp = np.flatnonzero(flat < self.x0 + self.length)
