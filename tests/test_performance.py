@@ -142,7 +142,7 @@ def test_half_step_map_is_the_full_map(compiled, n):
     U[cols] = 1e-3 * rng.standard_normal((len(cols), 2 * n + 1))
     x0 = 1e-3 * rng.standard_normal(model.n_states)
     xa, Ya = full.run(x0, U[:, 0:-1:2], U[:, 1::2], U[:, 2::2])
-    xb, Yb = fast.run_half_steps(x0, U)
+    xb, Yb = fast.run_half_steps(x0, U[fast.input_rows])
     assert Yb.shape == Ya.shape
     assert np.abs(xb - xa).max() < 1e-12 * np.abs(xa).max()
     assert np.abs(Yb - Ya).max() < 1e-12 * np.abs(Ya).max()
@@ -196,6 +196,22 @@ def test_grouped_inputs_are_one_evaluation_per_point():
         vals = sim.profile.evaluate_many(Xc + offset, orders)
         for r in items:
             assert np.array_equal(U[r.column], V ** r.order * vals[(r.channel, r.order)])
+
+
+def test_rail_inputs_by_columns_are_the_rows_of_all():
+    """Inputs asked for the rail columns only (the ground phase's call) are those rows of
+    the full inputs, bit for bit, vehicle by vehicle; the other rows are zero; columns
+    without every rail input are refused."""
+    sim = _base_inputs()
+    t = 0.4 + 0.5 * sim.sc.dt_s * np.arange(801)
+    cols = sim.inputs.rail_columns
+    full = sim.inputs(t).reshape(len(sim.X0), sim.model.n_inputs, -1)
+    some = sim.inputs(t, columns=cols).reshape(len(sim.X0), len(cols), -1)
+    assert np.array_equal(some, full[:, cols]) and some.any()
+    assert not np.delete(full, cols, axis=1).any()
+    assert np.array_equal(sim.inputs(t, [0], cols), full[0, cols])
+    with pytest.raises(ValueError, match="every rail input"):
+        sim.inputs(t, [0], cols[1:])
 
 
 def test_taper_weights_only_the_ramp():

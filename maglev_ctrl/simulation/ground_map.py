@@ -179,7 +179,9 @@ class HalfModalMap(HalfStepInputs):
     be non-zero; ``compiled`` as for the compiled kernel (None: when a C compiler is
     available).
 
-    :meth:`run_half_steps` (the run loop's call) takes the 2n + 1 half-step inputs once:
+    :meth:`run_half_steps` (the run loop's call) takes the 2n + 1 half-step inputs once,
+    only the rows of ``columns`` (:attr:`input_rows`; the rail inputs, the others are zero:
+    a product without the zero rows, 20 % cheaper for the 3D vehicle's 112 of 128 inputs):
     their modal image ``P = (Vinv B) U`` is one product, and the stage weights of
     :attr:`GroundSolver.stage_weights <maglev_ctrl.simulation.kernel.GroundSolver>` are
     applied inside the recursion.  :meth:`run` accepts any three input sequences."""
@@ -197,9 +199,9 @@ class HalfModalMap(HalfStepInputs):
         self.Vinv = _rows(Vinv, real, pos, self.p0)
         self.CV = _columns(np.asarray(solver.CV), real, pos, self.p0)
         self.V = _columns(V, real, pos, self.p0)
-        Bt = np.zeros((solver.VB.shape[1], nz))  # (nu, nz): P^T = U^T (Vinv B)^T, rail columns only
-        Bt[self.cols] = _rows(np.asarray(solver.VB), real, pos, self.p0)[:, self.cols].T
-        self.Bt = Bt
+        self.input_rows = self.cols
+        # (n_cols, nz): P^T = U^T (Vinv B)^T over the rail columns (U: those rows only)
+        self.Bt = np.ascontiguousarray(_rows(np.asarray(solver.VB), real, pos, self.p0)[:, self.cols].T)
         self.mu_r, self.mu_p = np.r_[mu[real].real, np.zeros(nr % 2)], mu[pos].copy()
         pad = np.zeros(nr % 2)
         stages = [_block_coefficients(np.r_[w[real].real, pad], w[pos]) for w in solver.stage_weights]
@@ -212,7 +214,8 @@ class HalfModalMap(HalfStepInputs):
         request_block_recursion(self._blocks, compiled)  # compiled in the background until first needed
         D = np.asarray(solver.D)
         self.drows = np.flatnonzero(np.any(D[:, self.cols] != 0, axis=1))
-        self.dcols = self.cols[np.any(D[np.ix_(self.drows, self.cols)] != 0, axis=0)]
+        self.dpos = np.flatnonzero(np.any(D[np.ix_(self.drows, self.cols)] != 0, axis=0))  # among cols
+        self.dcols = self.cols[self.dpos]
         self.D = np.ascontiguousarray(D[np.ix_(self.drows, self.dcols)])
         self.n_out = D.shape[0]
         self._local = threading.local()  # work arrays per thread (a map is shared by the runs of a process)
@@ -240,8 +243,8 @@ class HalfModalMap(HalfStepInputs):
         return bufs[0][:2 * n + 1], bufs[1][:n + 1]
 
     def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
-        """n steps with the inputs at the 2n + 1 half steps (U: nu x (2n + 1)): returns
-        (x_end, Y (n_rec x n)), Y at the start of each step."""
+        """n steps with the inputs at the 2n + 1 half steps (U: the rows :attr:`input_rows`
+        of the inputs x (2n + 1)): returns (x_end, Y (n_rec x n)), Y at the start of each step."""
         n = (U.shape[1] - 1) // 2
         driven = U.any()  # a smooth track gives zero inputs
         if not driven and not x0.any():  # at rest without input: exactly at rest
@@ -259,7 +262,7 @@ class HalfModalMap(HalfStepInputs):
             c0, ch, c1 = self.stages
             W = _apply(c0, Pt[0:-1:2]) + _apply(ch, Pt[1::2]) + _apply(c1, Pt[2::2])
             self._filter(W, S)
-        return self._outputs(S, U[self.dcols, 0:-1:2])
+        return self._outputs(S, U[self.dpos, 0:-1:2])
 
     def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
         """Steps with inputs U0, Uh, U1 (nu x n): returns (x_end, Y (n_rec x n)), Y at the
@@ -267,7 +270,8 @@ class HalfModalMap(HalfStepInputs):
         step, does not matter to an LTI vehicle)."""
         n = U0.shape[1]
         c0, ch, c1 = self.stages
-        W = _apply(c0, U0.T @ self.Bt) + _apply(ch, Uh.T @ self.Bt) + _apply(c1, U1.T @ self.Bt)
+        cols = self.cols
+        W = _apply(c0, U0[cols].T @ self.Bt) + _apply(ch, Uh[cols].T @ self.Bt) + _apply(c1, U1[cols].T @ self.Bt)
         _, S = self._work(n)
         S[0, :self.nz], S[0, self.nz:] = self.Vinv @ x0, 0.0
         if self.recursion is not None:

@@ -34,6 +34,7 @@ class RailInputs:
         self.speed = float(speed)
         self._groups = iface.rail_input_groups()
         self._plan = _evaluation_plan(self._groups)
+        self._layouts: dict = {}  # columns -> (rows, plan with rows): see _layout
 
     @property
     def is_zero(self) -> bool:
@@ -53,22 +54,48 @@ class RailInputs:
         for _, orders, _ in self._plan:
             prepare(orders, wait)
 
-    def __call__(self, t: np.ndarray, vehicles: Sequence[int] | None = None) -> np.ndarray:
+    @property
+    def rail_columns(self) -> np.ndarray:
+        """The input columns the rail profile drives (sorted); every other input is zero."""
+        return np.array(sorted({r.column for r in self.iface.rail_inputs}), dtype=int)
+
+    def __call__(self, t: np.ndarray, vehicles: Sequence[int] | None = None,
+                 columns: np.ndarray | None = None) -> np.ndarray:
         """Inputs of the given vehicles (default all) at times ``t``: array
-        (n_inputs * n_vehicles, len(t)), vehicle by vehicle."""
+        (n_inputs * n_vehicles, len(t)), vehicle by vehicle; with ``columns`` (sorted input
+        columns holding every rail input, e.g. :attr:`rail_columns`) only those rows of each
+        vehicle, in that order (the others are zero)."""
         V = self.speed
         vehicles = list(range(len(self.X0))) if vehicles is None else list(vehicles)
-        Nv, nu = len(vehicles), self.n_inputs
+        Nv = len(vehicles)
+        nu, plan = self._layout(columns)
         U = np.zeros((Nv, nu, len(t)))
         if self.profile.is_zero or Nv == 0:
             return U.reshape(Nv * nu, len(t))
         Xc = self.X0[vehicles][:, None] + V * t[None, :]  # (Nv, T)
         scale = (1.0, V, V * V)  # d^n/dt^n = V^n d^n/dx^n
-        for offsets, orders, items in self._plan:
+        for offsets, orders, items in plan:
             vals = self.profile.evaluate_many(offsets[:, None, None] + Xc[None], orders)  # each (points, Nv, T)
-            for channel, order, columns in items:
-                U[:, columns, :] = scale[order] * vals[(channel, order)].swapaxes(0, 1)
+            for channel, order, rows in items:
+                U[:, rows, :] = scale[order] * vals[(channel, order)].swapaxes(0, 1)
         return U.reshape(Nv * nu, len(t))
+
+    def _layout(self, columns: np.ndarray | None) -> tuple[int, list]:
+        """Rows per vehicle and the evaluation plan with each item's rows among ``columns``."""
+        if columns is None:
+            return self.n_inputs, self._plan
+        key = tuple(int(c) for c in columns)
+        got = self._layouts.get(key)
+        if got is None:
+            at = {c: r for r, c in enumerate(key)}
+            missing = sorted(set(self.rail_columns.tolist()) - set(at))
+            if missing or list(key) != sorted(key):
+                raise ValueError(f"input columns {list(key)}: expected sorted columns holding every rail input "
+                                 f"(missing {missing})")
+            got = self._layouts[key] = (len(key), [(off, orders, [(ch, o, np.array([at[int(c)] for c in cols]))
+                                                                  for ch, o, cols in items])
+                                                   for off, orders, items in self._plan])
+        return got
 
 
 def _evaluation_plan(groups: dict) -> list[tuple[np.ndarray, dict[str, int], list[tuple[str, int, np.ndarray]]]]:

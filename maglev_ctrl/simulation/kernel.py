@@ -1196,9 +1196,12 @@ class HalfStepInputs:
     given once at the 2n + 1 half steps ``t0 + j h / 2`` (U: nu x (2n + 1)), as the run
     loop evaluates them; the inputs of step k are columns 2k, 2k + 1 and 2k + 2.
     :attr:`rest_is_exact`: a state exactly zero with zero inputs stays exactly zero, and so
-    do its outputs (a linear map; not claimed by the nonlinear or delayed vehicle's step)."""
+    do its outputs (a linear map; not claimed by the nonlinear or delayed vehicle's step).
+    :attr:`input_rows`: the input rows :meth:`run_half_steps` takes, when it takes only
+    those (None: all nu); the others must be zero."""
 
     rest_is_exact = False
+    input_rows: np.ndarray | None = None
 
     def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
         return self.run(x0, U[:, 0:-1:2], U[:, 1::2], U[:, 2::2], t0)

@@ -155,7 +155,7 @@ class FixedStepLoop:
             self._check()
             n0 = self.done_v[i]
             k = min(GROUND_CHUNK, n1 - n0)
-            U = self.inputs(n0 * h + 0.5 * h * np.arange(2 * k + 1), [i])
+            U = self.inputs(n0 * h + 0.5 * h * np.arange(2 * k + 1), [i], self.ground.input_rows)
             self.xv[i], Y = self.ground.run_half_steps(self.xv[i], U, n0 * h)
             self.rec.store_vehicle(i, n0, Y)
             self.done_v[i] = n0 + k
