@@ -192,7 +192,7 @@ class Simulation:
         def start_others() -> None:
             ground.append(half_modal_map(ground_solver(self.model, h, plan.read_outputs, plan.delay, self.compiled,
                                                        plan.kernel_outputs),
-                                         {r.column for r in self.iface.rail_inputs}))
+                                         self.inputs.rail_columns))
             self.inputs.prepare()
 
         # a run with a girder checks it (the checks' filters: an import of most of a second)
