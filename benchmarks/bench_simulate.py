@@ -375,7 +375,8 @@ def shared_kernels() -> None:
         counts = child(code, {"MAGLEV_CTRL_CACHE": empty})
     counts.pop("rss_mb", None)
     for label, n in counts.items():
-        row(f"  coupled-step libraries in one code cache, cumulative, after the {label}", n, "")
+        row(f"  coupled-step libraries in one code cache, cumulative, after the {label}", n, "", "1 (one kernel)",
+            None, n == 1)
 
 
 def long_run(rep: int) -> None:

@@ -139,6 +139,41 @@ def test_windowed_run_equals_the_all_modes_run(short, model, n_vehicles, n_spans
         assert a.summary[key] == pytest.approx(b.summary[key], rel=1e-10)
 
 
+@pytest.mark.parametrize("model", ["2d", "3d"])
+def test_a_single_span_runs_the_kernel_of_two_with_a_phantom(short, model, monkeypatch):
+    """One simple span has a window of two units, the second a phantom behind the vehicle,
+    so it runs the kernel of a 10-span layout (the same model hash).  Its compiled step
+    runs the first unit alone (the runtime ``present`` flag 0); with the flag forced to 1
+    the step of both units runs instead, the phantom in it: its modes stay exactly at rest
+    (no point is ever on it, so it carries no load), and every channel of the run agrees
+    with the single-unit case to 1e-12 of its largest value (normal irregularity, CasADi's
+    virtual machine)."""
+    sc = short.scenario(model=model, **{"output.vehicle_channels": ["gaps", "currents", "cabin"]})
+    one, ten = Simulation(sc, compiled=False), Simulation(short.scenario(model=model, **{"layout.n_spans": 10}))
+    (win, cm, _), = one.window_kernels().values()
+    assert win.padded and (win.count, win.width) == (1, 2) and cm.single is not None
+    assert win.sub.starts[1] + win.sub.lengths[1] < one.plan.X0.min() + one.plan.iface.extent[0]
+    assert {k.model_hash() for _, k, _ in ten.window_kernels().values()} == {cm.model_hash()}
+    single = one.run()
+    at_rest = []
+    from_window = GirderWindow.from_window
+
+    def checked(self, w):
+        phantom = np.setdiff1d(np.arange(self.sub.n_modes), self.local)
+        at_rest.append(bool(np.all(w[phantom] == 0.0)))
+        return from_window(self, w)
+
+    monkeypatch.setattr(GirderWindow, "from_window", checked)
+    monkeypatch.setattr(GirderWindow, "runtime_parameters",
+                        lambda self: dict(self.sub.runtime_parameters(), present=np.ones(self.width)))
+    pair = Simulation(sc, compiled=False).run()
+    assert at_rest and all(at_rest)
+    assert single.names() == pair.names()
+    for name in pair.names():
+        scale = np.abs(pair[name]).max()
+        assert np.abs(single[name] - pair[name]).max() <= 1e-12 * scale, name
+
+
 _COUNT = textwrap.dedent("""
     import json, re, sys
     from pathlib import Path
@@ -159,9 +194,10 @@ _COUNT = textwrap.dedent("""
 def test_compiles_once_per_window_structure(tmp_path):
     """Compiled coupled-step kernels in a fresh cache over a run sequence (2D, 300 km/h,
     short run-in/out; every kernel has at least 4 vehicle slots): one span (1 entry), two
-    spans (a 2-unit window: +1), ten spans (+0), two spans at 150 km/h (+0), three
-    vehicles on ten spans (3 vehicles on a 4-unit window at once: +1, a new window
-    structure) and ten spans again at 250 km/h with three vehicles (+0)."""
+    spans, ten spans and two spans at 150 km/h (+0: one span runs the 2-unit window's
+    kernel, a phantom beside it), three vehicles on ten spans (3 vehicles on a 4-unit
+    window at once: +1, a new window structure) and ten spans again at 250 km/h with three
+    vehicles (+0)."""
     if compiler_available() is None:
         pytest.skip("no C compiler: nothing is compiled")
     base = {"scenario.model": "2d", "scenario.layout.run_in_m": 5.0, "scenario.layout.run_out_m": 5.0,
@@ -176,7 +212,7 @@ def test_compiles_once_per_window_structure(tmp_path):
     out = subprocess.run([sys.executable, "-c", _COUNT, json.dumps([{**base, **r} for r in runs])], env=env,
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-2000:]
-    assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 2, 2, 2, 3, 3]
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == [1, 1, 1, 1, 2, 2]
 
 
 _SHARED = textwrap.dedent("""

@@ -85,6 +85,11 @@ class GirderProperties:
     and ``H_g`` the height from the girder centroid to the reaction plate (m, Eq. 29).
     """
 
+    # a coupled segment's window of these spans holds at least two units, a phantom beside
+    # a single span (maglev_ctrl.simulation.window.window_floor): one compiled kernel then
+    # serves one span and many; the sine shapes cost little to evaluate for the phantom
+    shares_window_code = True  # a class attribute, not a field
+
     length: float
     elastic_modulus: float
     shear_modulus: float

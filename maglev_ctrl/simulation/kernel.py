@@ -258,10 +258,17 @@ class CoupledModel:
     """
 
     def __init__(self, model: VehicleModel, n_vehicles: int, modes: ModalModel, torsion_coupling: str,
-                 record_outputs: Sequence[str], delay_capacity: int = 0, *, vehicle_units: int | None = None):
+                 record_outputs: Sequence[str], delay_capacity: int = 0, *, vehicle_units: int | None = None,
+                 single_unit: bool = False, steps_only: bool = False):
         """``vehicle_units`` J: each vehicle slot sees only J consecutive units of ``modes``
         (identical units), chosen at run time by the ``first`` parameters (each slot's
-        first unit, :class:`~.window.SlotMaps`); None: every slot sees every unit."""
+        first unit, :class:`~.window.SlotMaps`); None: every slot sees every unit.
+        ``single_unit``: the chunks also hold the case of a window whose units after the
+        first are phantoms (the runtime ``present`` flags, :mod:`.window`): the steps of
+        the coupled model of the first unit alone (:attr:`single`), the phantoms' modes
+        kept at rest, so that one span runs at the cost of one span in the compiled code
+        of a window of two.  ``steps_only``: only the per-slot functions and RK4 steps
+        (no ``rhs``, ``record`` or ``step``: the model of such a case)."""
         if torsion_coupling not in TORSION_COUPLINGS:
             raise ValueError(f"torsion_coupling {torsion_coupling!r}; expected one of {TORSION_COUPLINGS}")
         self.model = model
@@ -292,12 +299,22 @@ class CoupledModel:
         self.n_gp = sum(n for _, n in self._p_blocks[:5])
         if vehicle_units is not None:
             self._p_blocks.append(("first", self.n_vehicles))
+        if single_unit and (vehicle_units is not None or nS < 2):
+            raise ValueError("internal error: the single-unit case needs a window of 2 units or more seen by every "
+                             "slot")
+        self.single = CoupledModel(model, n_vehicles, ModalModel(modes.units[:1], modes.starts[:1], modes.families),
+                                   torsion_coupling, record_outputs, delay_capacity, steps_only=True) \
+            if single_unit else None
+        if single_unit:
+            self._p_blocks.append(("present", nS))  # per unit: 1 a unit of the layout, 0 a phantom
         self._p_blocks.append(("kappa", model.n_kappa))  # the controller entries, one set for every vehicle
         self._p_blocks.append(("occupied", self.n_vehicles))  # 1: a vehicle in the slot, 0: the slot is empty
         self.n_p = sum(n for _, n in self._p_blocks)
+        if self.single is not None:
+            self._single_maps()
         self._rk4_functions: dict = {}  # one RK4 step of n occupied slots (or ANY_COUNT)
         self._switches: dict[str, ca.Function] = {}  # per-slot functions behind their occupied flag
-        self._build()
+        self._build(coupled=not steps_only)
         self._chunks: dict[int, ca.Function] = {}
 
     @property
@@ -343,6 +360,7 @@ class CoupledModel:
             raise ValueError(f"parameter occupied: {list(occupied)}, expected 0 or 1 per slot, the occupied "
                              f"slots first")
         modal = dict(modal, first=[] if first is None else first, kappa=self.model.kappa, occupied=occupied)
+        modal.setdefault("present", np.ones(self.modes.n_units))  # no phantom unit
         vals = {"V": [speed], "X0": list(X0),
                 **{k: list(np.reshape(modal[k], -1)) for k, _ in self._p_blocks if k not in ("V", "X0")}}
         out = []
@@ -437,7 +455,7 @@ class CoupledModel:
         E[m.index([f"{lp}.voltage" for lp in m.loop_names()], "inputs"), np.arange(nl)] = 1.0
         return uf + ca.mtimes(ca.DM(E), vd), vc
 
-    def _build(self) -> None:
+    def _build(self, coupled: bool = True) -> None:
         nx, nu, nm = self.nx, self.nu, self.vmodes.n_modes  # a vehicle sees the modes of vmodes
         nS = self.vmodes.n_units
 
@@ -468,7 +486,8 @@ class CoupledModel:
                     self.vehicle_record, *self._cores):
             if fun.has_free():
                 raise RuntimeError(f"internal error: {fun.name()} has free variables")
-        self._build_coupled()
+        if coupled:
+            self._build_coupled()
 
     def _stage_functions(self, xv, ui, sp: ca.Sparsity, D, kap) -> None:
         """``vehicle_forces`` and ``vehicle_rates``: their SX cores (:meth:`_forces`,
@@ -569,16 +588,24 @@ class CoupledModel:
         dedicated = list(range(min(self.n_vehicles, DEDICATED_COUNTS) + 1))
         return dedicated + ([ANY_COUNT] if self.n_vehicles > DEDICATED_COUNTS else [])
 
-    def _by_count(self, name: str, ins: list, names: list, outs: list, case) -> ca.Function:
+    def _by_count(self, name: str, ins: list, names: list, outs: list, case, alone: bool = False) -> ca.Function:
         """``name(*ins) -> outs``: a switch on the number of occupied slots (the sum of the
         ``occupied`` flags of ``P``, an input), case ``n`` of :meth:`counts` being
         ``case(n)`` (MX outputs of ``ins``, a function of the n first slots, or, for
         :data:`ANY_COUNT`, of every slot, each evaluated only when occupied): only the
-        occupied slots' vehicle functions are evaluated."""
-        cases = [ca.Function(f"{name}_{n}", ins, case(n), names, outs) for n in self.counts()]
+        occupied slots' vehicle functions are evaluated.  With ``alone``, a second set of
+        cases, ``case(n, True)``, runs when the second unit is a phantom (its ``present``
+        flag 0): each case writes its outputs in place, so the switch copies nothing."""
+        counts = self.counts()
+        cases = [ca.Function(f"{name}_{n}", ins, case(n), names, outs) for n in counts]
+        pp = self._split_p(ins[names.index("P")])
+        index = ca.sum1(pp["occupied"])
+        if alone:
+            cases += [ca.Function(f"{name}_alone_{n}", ins, case(n, True), names, outs) for n in counts]
+            # every count past the dedicated ones is the last case of its set
+            index = ca.fmin(index, len(counts) - 1) + len(counts) * (1 - pp["present"][1])
         switch = ca.Function.conditional(name + "_by_count", cases[:-1], cases[-1])
-        count = ca.sum1(self._split_p(ins[names.index("P")])["occupied"])
-        return ca.Function(name, ins, switch.call([count, *ins]), names, outs)
+        return ca.Function(name, ins, switch.call([index, *ins]), names, outs)
 
     def _context(self, P, n) -> dict:
         """What every stage of a step with ``n`` occupied slots reads from the runtime
@@ -736,23 +763,28 @@ class CoupledModel:
         if M:
             ins, names = ins + [W], names + ["W"]
 
-        def case(count) -> list:
-            ctx = self._context(P, count)
+        def case(count, alone: bool = False) -> list:
+            # alone: the first unit by itself (self.single), on its entries of X and P
+            m, Pm, put = (self.single, P[self._single_p], self._single_put) if alone else (self, P, None)
+            ctx = m._context(Pm, count)
             n = ctx["n"]
             xv, bv, rest, qm, qdm = self._split_state(X, n)
-            S, R, Ys, Gs = (xv, bv, qm, qdm), self._rows_at(ctx, t[0]), [], []
+            if alone:
+                qm, qdm = qm[self._single_modes], qdm[self._single_modes]
+            S, R, Ys, Gs = (xv, bv, qm, qdm), m._rows_at(ctx, t[0]), [], []
             for k in range(n_block):
                 Uk = [ca.reshape(Ux[:nu * n, k], nu, n) for Ux in Us]
-                Rm, R1 = self._rows_at(ctx, t[k] + 0.5 * h[k]), self._rows_at(ctx, t[k] + h[k])
-                args = [*S, t[k], h[k], *Uk, R, Rm, R1, P] + ([W[:, k]] if M else [])
-                *S, Y, G = self._rk4_function(count)(*args)
+                Rm, R1 = m._rows_at(ctx, t[k] + 0.5 * h[k]), m._rows_at(ctx, t[k] + h[k])
+                args = [*S, t[k], h[k], *Uk, R, Rm, R1, Pm] + ([W[:, k]] if M else [])
+                *S, Y, G = m._rk4_function(count)(*args)
                 R = R1
                 Ys.append(self._pad(Y, self.n_rec))
-                Gs.append(G)
-            return [self._join_state(S[0], S[1], rest, S[2], S[3]), ca.horzcat(*Ys), ca.horzcat(*Gs)]
+                Gs.append(G if put is None else ca.vertcat(put(G[:m.nm]), put(G[m.nm:])))
+            q, qd = (S[2], S[3]) if put is None else (put(S[2]), put(S[3]))
+            return [self._join_state(S[0], S[1], rest, q, qd), ca.horzcat(*Ys), ca.horzcat(*Gs)]
 
         return self._by_count("coupled_step" if n_block == 1 else f"coupled_steps_{n_block}", ins, names,
-                              ["Xn", "Y", "G"], case)
+                              ["Xn", "Y", "G"], case, alone=self.single is not None)
 
     def _rk4_function(self, count) -> ca.Function:
         """One RK4 step of ``count`` occupied slots (:meth:`counts`) and the girder
@@ -879,6 +911,16 @@ class CoupledModel:
         if key in self._chunks:
             return self._chunks[key]
         name = f"maglev_{self.model_hash()}_{n_steps}"
+        acc = self._chained(n_steps, name)
+        want = compiler_available() is not None if compiled is None else compiled
+        what = f"{self.model.kind} vehicle ({self.model.magnet} magnet) x {self.n_vehicles}, {self.nm} girder modes" + \
+            (f", delay line of {self.n_delay}" if self.n_delay else "")
+        fun = codegen.request(acc, name, what, native=True) if want else acc  # for this processor
+        self._chunks[key] = fun
+        return fun
+
+    def _chained(self, n_steps: int, name: str) -> ca.Function:
+        """The chunk of :meth:`chunk` as a CasADi function (not compiled)."""
         n_block = next(b for b in (STEP_BLOCK, 4, 2, 1) if n_steps % b == 0)
         block = self.step if n_block == 1 else self._build_step(n_block)
         ins = [ca.MX.sym(n, *self.step.size_in(i)) if i in (0, 6) else
@@ -893,13 +935,28 @@ class CoupledModel:
             X, Y, G = block(*[v if i in (0, 6) else v[:, cols] for i, v in enumerate([X, *ins[1:]])])
             Ys.append(Y)
             Gs.append(G)
-        acc = ca.Function(name, ins, [X, ca.horzcat(*Ys), ca.horzcat(*Gs)], self.step.name_in(), ["X_end", "Y", "G"])
-        want = compiler_available() is not None if compiled is None else compiled
-        what = f"{self.model.kind} vehicle ({self.model.magnet} magnet) x {self.n_vehicles}, {self.nm} girder modes" + \
-            (f", delay line of {self.n_delay}" if self.n_delay else "")
-        fun = codegen.request(acc, name, what, native=True) if want else acc  # for this processor
-        self._chunks[key] = fun
-        return fun
+        return ca.Function(name, ins, [X, ca.horzcat(*Ys), ca.horzcat(*Gs)], self.step.name_in(), ["X_end", "Y", "G"])
+
+    def _single_maps(self) -> None:
+        """How the first unit alone (:attr:`single`) reads this window's state and
+        parameters: ``_single_modes``, its modes' entries in the window's modal vector;
+        ``_single_p``, its parameter vector's entries in this one's (the first unit's of
+        every per-unit and per-mode block); ``_single_put``, its modal vector back in place
+        (the phantoms' entries 0: a product with a 0/1 matrix of one entry per row, exact)."""
+        local = np.array([m.index for m in self.modes.modes if m.span == 0], dtype=int)
+        E = ca.DM(ca.Sparsity.triplet(self.nm, len(local), local.tolist(), list(range(len(local)))), 1.0)
+        at, ip = self._offsets(), []
+        for name, n in self.single._p_blocks:
+            ip += (at[name] + (local if name in ("omega", "zeta") else np.arange(n))).tolist()
+        self._single_modes, self._single_p = local.tolist(), ip
+        self._single_put = lambda v: ca.mtimes(E, v)
+
+    def _offsets(self) -> dict[str, int]:
+        """Where each block of the runtime parameter vector starts."""
+        out, i = {}, 0
+        for name, n in self._p_blocks:
+            out[name], i = i, i + n
+        return out
 
 
 _PRODUCTS: dict = {}  # (block rows, block columns, rows read, transposed) -> RailRows.product_function
@@ -1329,18 +1386,20 @@ _BOUND: dict = {}  # ... bound to each vehicle model (its controller entries)
 
 
 def coupled_model(model: VehicleModel, slots: int, modes: ModalModel, torsion_coupling: str,
-                  record: tuple, delay_capacity: int = 0, *, vehicle_units: int | None = None) -> CoupledModel:
+                  record: tuple, delay_capacity: int = 0, *, vehicle_units: int | None = None,
+                  single_unit: bool = False) -> CoupledModel:
     """The coupled model of a vehicle model with ``slots`` vehicle slots on ``modes``, built
     once per process for each (vehicle structure, slots, modal structure, torsion coupling,
     recorded outputs, delay-line capacity, units a slot sees) and bound to ``model``
     (:meth:`CoupledModel.with_vehicle`); everything else (speed, positions, spans, omega,
     zeta, shape data, the delay itself, which units a slot sees, the controller entries) is
-    runtime data.  The vehicle's structure hash names its magnet model."""
+    runtime data.  The vehicle's structure hash names its magnet model.  ``single_unit``:
+    see :class:`CoupledModel`."""
     key = (model.structure_hash, slots, modes.structure_key(), torsion_coupling, record, int(delay_capacity),
-           vehicle_units)
+           vehicle_units, bool(single_unit))
     if key not in _COUPLED:
         _COUPLED[key] = CoupledModel(model, slots, modes, torsion_coupling, record, delay_capacity,
-                                     vehicle_units=vehicle_units)
+                                     vehicle_units=vehicle_units, single_unit=single_unit)
     bound = key + (model.model_hash,)
     if bound not in _BOUND:
         _BOUND[bound] = _COUPLED[key].with_vehicle(model)

@@ -28,6 +28,7 @@ from ..vehicle.model import SIMPLE_KINDS, VehicleModel, build_vehicle
 from .history_store import BATCH
 from .kernel import DelayLine, delay_capacity
 from .timeline import Timeline
+from .window import window_floor
 
 __all__ = ["SimulationError", "RunPlan", "check_run", "build_layout", "record_names", "tracked_names",
            "kernel_output_names",
@@ -285,7 +286,8 @@ def check_run(scenario: Scenario | None = None, params: Params | None = None,
     plan.memory_bytes = memory_estimate(plan)
     _check_memory(plan)
     _check_disk(plan)
-    plan.timeline = Timeline.of(layout, plan.iface, X0, sc.speed, sc.dt_s, n_steps)
+    plan.timeline = Timeline.of(layout, plan.iface, X0, sc.speed, sc.dt_s, n_steps,
+                                window_floor(modes) if modes is not None else 1)
     return plan
 
 

@@ -99,7 +99,8 @@ class FixedStepLoop:
             X = cm.static_state(self._parameters(cm, win, seg, 0.0))
             for s, i in enumerate(seg.active):
                 self.xv[i] = X[s * nx:(s + 1) * nx]
-            self.q[win.index], self.qd[win.index] = X[nx * K:nx * K + nw], X[nx * K + nw:]
+            self.q[win.index], self.qd[win.index] = win.from_window(X[nx * K:nx * K + nw]), \
+                win.from_window(X[nx * K + nw:])
         if mode_index is not None:
             self.qd[mode_index] += mode_velocity
         for i, dx in parked_vehicle_offsets(plan.sc, plan.model).items():  # scenario.initial_gap_loop
@@ -229,7 +230,7 @@ class FixedStepLoop:
         X0pos[:n] = self.plan.X0[list(seg.active)]
         J = cm.vehicle_units
         first = None if J is None else win.selection(seg.vehicle_first, K, J)
-        return cm.parameter_vector(speed, X0pos, win.sub.runtime_parameters(), first, np.arange(K) < n)
+        return cm.parameter_vector(speed, X0pos, win.runtime_parameters(), first, np.arange(K) < n)
 
     def coupled_segment(self, seg) -> None:
         """Vehicles ``seg.active`` and the modes of the segment's girder window together over
@@ -237,15 +238,15 @@ class FixedStepLoop:
         plan, act = self.plan, seg.active
         win, cm, chunk = self.kernels[seg.first_unit]
         K = cm.n_vehicles
-        nx, idx = self.nxe, win.index
+        nx = self.nxe
         P = self._parameters(cm, win, seg, plan.sc.speed)
         ts, hs, on_grid = plan.timeline.substeps(seg.n0, seg.n1, act)
         j = 0
         while j < len(ts):
             for j, k, tt, hh, U0, Uh, U1 in self._chunk_inputs(ts, hs, j, act, K):
                 self._check()
-                Xin = np.concatenate([*(self.xv[i] for i in act), np.zeros(nx * (K - len(act))), self.q[idx],
-                                      self.qd[idx]])
+                Xin = np.concatenate([*(self.xv[i] for i in act), np.zeros(nx * (K - len(act))),
+                                      win.to_window(self.q), win.to_window(self.qd)])
                 extra = [self.delay.weights(tt, hh[0], np.r_[on_grid[j:j + k], np.zeros(CHUNK - k, bool)])] \
                     if self.delay else []
                 Xe, Y, G = chunk(Xin, tt[None, :], hh, U0, Uh, U1, P, *extra)  # NumPy in, NumPy out
@@ -276,9 +277,10 @@ class FixedStepLoop:
             for s, i in enumerate(act):
                 rec.store_vehicle(i, n, Y[s * n_read:(s + 1) * n_read])
             Q, QDD = np.empty((nm, len(keep))), np.empty((nm, len(keep)))
-            Q[idx], QDD[idx], Q[free], QDD[free] = G[:nw], G[nw:], Qf[:, keep], QDDf[:, keep]
+            Q[idx], QDD[idx] = win.from_window(G[:nw]), win.from_window(G[nw:])
+            Q[free], QDD[free] = Qf[:, keep], QDDf[:, keep]
             rec.store_girder(n, Q, QDD)
-        self.q[idx], self.qd[idx] = Xe[nx * K:nx * K + nw], Xe[nx * K + nw:]
+        self.q[idx], self.qd[idx] = win.from_window(Xe[nx * K:nx * K + nw]), win.from_window(Xe[nx * K + nw:])
         self.q[free], self.qd[free] = qf, qdf
         for s, i in enumerate(act):
             self.xv[i] = Xe[s * nx:(s + 1) * nx]

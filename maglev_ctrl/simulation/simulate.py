@@ -53,7 +53,7 @@ from .numpy_call import numpy_call
 from .plan import RunPlan, SimulationError, build_layout, check_run, initial_mode_index, rk4_step_limit
 from .results import SimulationResult
 from .run_loop import CHUNK, FixedStepLoop, sigint_deferred
-from .window import GirderWindow, uniform_units
+from .window import PHANTOM_CLEARANCE, WINDOW_FLOOR, GirderWindow, uniform_units, window_floor
 
 __all__ = ["run", "Simulation", "rk4_step_limit", "SimulationError", "build_layout", "check_run"]
 
@@ -144,11 +144,14 @@ class Simulation:
         :func:`kernel_slots` vehicle slots, the unused ones empty (runtime flags)."""
         tl, out = self.plan.timeline, {}
         for first in sorted({seg.first_unit for seg in tl.segments}):
-            win = GirderWindow(self.modes, first, tl.window_units)
+            # a single simple span is padded with a phantom (window.window_floor)
+            win = GirderWindow(self.modes, first, tl.window_units, max(tl.window_units, window_floor(self.modes)),
+                               self.plan.X0.min() + self.plan.iface.extent[0] - PHANTOM_CLEARANCE)
             own = tl.vehicle_units if tl.vehicle_units < tl.window_units and uniform_units(win.sub) else None
             cm = coupled_model(self.model, kernel_slots(tl.slots), win.sub, self.p["guideway.torsion_coupling"],
                                self.plan.kernel_outputs, self.plan.delay.capacity if self.plan.delay else 0,
-                               vehicle_units=own)
+                               vehicle_units=own, single_unit=own is None and win.width == WINDOW_FLOOR
+                               and window_floor(self.modes) == WINDOW_FLOOR)
             cm.request_chunk(CHUNK, self.compiled)  # compiles while the next window's model is built
             out[first] = (win, cm)
         return {first: (win, cm, numpy_call(cm.chunk(CHUNK, self.compiled))) for first, (win, cm) in out.items()}

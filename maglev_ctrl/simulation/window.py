@@ -15,6 +15,20 @@ eigen-coordinate by ``R(h lambda)``, ``R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24``, 
 ``lambda = -zeta omega + i omega sqrt(1 - zeta^2)``; so a windowed run equals the run of
 every mode in the kernel to rounding, step splits at support crossings included.
 
+A window is at least :func:`window_floor` units wide: a layout of analytic simple spans
+runs windows of two (:data:`WINDOW_FLOOR`), so that a vehicle that straddles a support and
+one that sits on a single span run the same compiled code.  A layout of a single such span
+then has a window of its span and a *phantom*: a copy of the span's provider placed
+behind every vehicle's rearmost point at the start (vehicles only move forward), where no
+point of a vehicle ever is (:data:`PHANTOM_CLEARANCE` behind it, not farther: the sine
+shapes the kernel evaluates there, multiplied by 0, stay on libm's fast argument
+reduction).  No point is on it, so its
+modes carry no load; they start at rest in every segment and stay there exactly (the RK4
+step of a mode at rest under no load is rest), and they are not modes of the layout:
+:meth:`GirderWindow.to_window` and :meth:`GirderWindow.from_window` move the layout's
+modes in and out of the window's vector.  The base case, trains on one span and layouts
+of many spans then share one compiled kernel.
+
 Vehicle windows: in a window of identical units, each vehicle slot of the compiled step
 evaluates the shapes of only ``J`` consecutive units of the window (its own window, chosen
 at run time): :class:`SlotMaps` gathers those units' modal coordinates and data for every
@@ -26,11 +40,18 @@ window's length.
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
+
 import numpy as np
 
 from ..guideway.modal import ModalModel
 
-__all__ = ["GirderWindow", "FreeRK4", "SlotMaps", "rk4_factor", "uniform_units"]
+__all__ = ["GirderWindow", "FreeRK4", "SlotMaps", "rk4_factor", "uniform_units", "window_floor",
+           "WINDOW_FLOOR", "PHANTOM_CLEARANCE"]
+
+WINDOW_FLOOR = 2  # units in a window of analytic simple spans at least (see the module text)
+PHANTOM_CLEARANCE = 100.0  # m between a phantom unit's end and the rearmost point of every vehicle at t = 0
 
 
 def rk4_factor(z: np.ndarray) -> np.ndarray:
@@ -40,27 +61,55 @@ def rk4_factor(z: np.ndarray) -> np.ndarray:
 
 
 class GirderWindow:
-    """Units ``first .. first + count - 1`` of ``modes``: their sub-modal-model ``sub`` and
-    the flat indices ``index`` of its modes in ``modes`` (``free``: all other modes)."""
+    """Units ``first .. first + count - 1`` of ``modes``, padded with phantom units (see the
+    module text) to ``width`` units, end to end up to ``phantom_end`` (m; no vehicle point
+    ever at or behind it): the window's modal model ``sub``, the flat indices
+    ``index`` of the layout's modes in it (in ``modes``), where they sit in ``sub``'s flat
+    vector (``local``; the phantoms' modes are the other entries) and ``free``: all other
+    modes of the layout."""
 
-    def __init__(self, modes: ModalModel, first: int, count: int):
-        if not (0 <= first and count >= 1 and first + count <= modes.n_units):
-            raise ValueError(f"girder window of units {first}..{first + count - 1}; the layout has "
+    def __init__(self, modes: ModalModel, first: int, count: int, width: int | None = None,
+                 phantom_end: float = 0.0):
+        width = count if width is None else int(width)
+        if not (0 <= first and count >= 1 and first + count <= modes.n_units and width >= count):
+            raise ValueError(f"girder window of units {first}..{first + count - 1} ({width} wide); the layout has "
                              f"{modes.n_units} units")
-        self.first, self.count = int(first), int(count)
+        self.first, self.count, self.width = int(first), int(count), width
         units = range(self.first, self.first + self.count)
+        pad = width - count
         # a window of every unit (one span, or a train on its only span) is the layout's model itself
-        self.sub = modes if (self.first, self.count) == (0, modes.n_units) else \
-            ModalModel([modes.units[u] for u in units], modes.starts[self.first:self.first + self.count],
-                       modes.families)
+        self.sub = modes if (self.first, self.count, pad) == (0, modes.n_units, 0) else \
+            _window_model([modes.units[u] for u in units] + [modes.units[units[-1]]] * pad,
+                          list(modes.starts[self.first:self.first + self.count])
+                          + [phantom_end - (pad - k) * modes.lengths[units[-1]] for k in range(pad)], modes.families)
         # both flat vectors are ordered by family, then unit, then the provider's order, so
         # the window's modes are the layout's modes on its units, in index order
         self.index = np.array([m.index for m in modes.modes if m.span in units], dtype=int)
+        self.local = np.array([m.index for m in self.sub.modes if m.span < self.count], dtype=int)
         mine = [(m.span - self.first, m.family, m.n, m.omega) for m in (modes.modes[i] for i in self.index)]
-        if mine != [(m.span, m.family, m.n, m.omega) for m in self.sub.modes]:
+        if mine != [(m.span, m.family, m.n, m.omega) for m in (self.sub.modes[i] for i in self.local)]:
             raise RuntimeError("internal error: the window's modes are not the layout's modes on its units")
+        self.padded = pad > 0
         self.free = np.setdiff1d(np.arange(modes.n_modes), self.index)
         self.free_steps = FreeRK4(modes.omegas[self.free], modes.zetas[self.free])
+
+    def runtime_parameters(self) -> dict[str, np.ndarray]:
+        """The runtime data of the window's modes (``sub``'s) and ``present``: per unit 1,
+        0 for a phantom (the compiled step then runs its first unit alone)."""
+        return dict(self.sub.runtime_parameters(), present=np.r_[np.ones(self.count), np.zeros(self.width - self.count)])
+
+    def to_window(self, v: np.ndarray) -> np.ndarray:
+        """The window's modal vector of a layout modal vector ``v`` (the phantoms' modes 0)."""
+        if not self.padded:
+            return v[self.index]
+        out = np.zeros(self.sub.n_modes)
+        out[self.local] = v[self.index]
+        return out
+
+    def from_window(self, w: np.ndarray) -> np.ndarray:
+        """The layout's modes (``index``) of a window vector, or of the rows of a window
+        array (modes x steps)."""
+        return w[self.local] if self.padded else w
 
     def structure_key(self) -> tuple:
         """What a compiled kernel of this window bakes in (the sub-model's structure)."""
@@ -78,6 +127,37 @@ class GirderWindow:
                 raise RuntimeError(f"internal error: slot {s} sees units {f}..{f + J - 1}, outside the window "
                                    f"{self.first}..{self.first + self.count - 1}")
         return first
+
+
+_MODELS: OrderedDict = OrderedDict()  # (units, starts, families) -> a window's modal model, most recent last
+MODELS_CACHE_SIZE = 16
+_MODELS_LOCK = threading.Lock()
+
+
+def _window_model(units: list, starts: list, families: tuple) -> ModalModel:
+    """The modal model of a window's units, shared by the runs of a process that have the
+    same units (by value) at the same positions."""
+    key = (tuple(units), tuple(float(s) for s in starts), tuple(families))
+    try:
+        hash(key)
+    except TypeError:  # a provider that is not hashable by value
+        return ModalModel(units, starts, families)
+    with _MODELS_LOCK:  # runs in threads of one process share it
+        if key not in _MODELS:
+            _MODELS[key] = ModalModel(units, starts, families)
+            while len(_MODELS) > MODELS_CACHE_SIZE:
+                _MODELS.popitem(last=False)
+        _MODELS.move_to_end(key)
+        return _MODELS[key]
+
+
+def window_floor(modes: ModalModel) -> int:
+    """The fewest units of a coupled segment's window on the layout of ``modes``:
+    :data:`WINDOW_FLOOR` when every unit is an analytic simple span (a provider with a true
+    ``shares_window_code``), else 1 (tabulated and finite-element units, whose modes are
+    many and their shapes costly, are not paired with a phantom)."""
+    pair = modes.n_units > 0 and all(getattr(u, "shares_window_code", False) for u in modes.units)
+    return WINDOW_FLOOR if pair else 1
 
 
 def uniform_units(modes: ModalModel) -> bool:
