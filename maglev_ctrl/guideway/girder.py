@@ -87,7 +87,7 @@ class GirderProperties:
 
     # a coupled segment's window of these spans holds at least two units, a phantom beside
     # a single span (maglev_ctrl.simulation.window.window_floor): one compiled kernel then
-    # serves one span and many; the sine shapes cost little to evaluate for the phantom
+    # serves one span and many (the kernel runs a single span without the phantom's shapes)
     shares_window_code = True  # a class attribute, not a field
 
     length: float

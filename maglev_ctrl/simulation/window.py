@@ -22,12 +22,16 @@ then has a window of its span and a *phantom*: a copy of the span's provider pla
 behind every vehicle's rearmost point at the start (vehicles only move forward), where no
 point of a vehicle ever is (:data:`PHANTOM_CLEARANCE` behind it, not farther: the sine
 shapes the kernel evaluates there, multiplied by 0, stay on libm's fast argument
-reduction).  No point is on it, so its
-modes carry no load; they start at rest in every segment and stay there exactly (the RK4
-step of a mode at rest under no load is rest), and they are not modes of the layout:
-:meth:`GirderWindow.to_window` and :meth:`GirderWindow.from_window` move the layout's
-modes in and out of the window's vector.  The base case, trains on one span and layouts
-of many spans then share one compiled kernel.
+reduction).  No point is on it, so its modes carry no load; they start at rest in every
+segment and stay there exactly (the RK4 step of a mode at rest under no load is rest),
+and they are not modes of the layout: :meth:`GirderWindow.to_window` and
+:meth:`GirderWindow.from_window` move the layout's modes in and out of the window's
+vector.  The compiled step of a 2-unit window holds the steps of its first unit alone
+too (``CoupledModel(single_unit=True)``), which it runs when the runtime ``present`` flag
+of the second unit is 0 (:meth:`GirderWindow.runtime_parameters`), so a phantom costs
+nothing in the step; the right-hand side (the static state of a parked run, the linear
+analyses) keeps it, at no load.  The base case, trains on one span and layouts of many
+spans then share one compiled kernel.
 
 Vehicle windows: in a window of identical units, each vehicle slot of the compiled step
 evaluates the shapes of only ``J`` consecutive units of the window (its own window, chosen
