@@ -945,18 +945,11 @@ class CoupledModel:
         (the phantoms' entries 0: a product with a 0/1 matrix of one entry per row, exact)."""
         local = np.array([m.index for m in self.modes.modes if m.span == 0], dtype=int)
         E = ca.DM(ca.Sparsity.triplet(self.nm, len(local), local.tolist(), list(range(len(local)))), 1.0)
-        at, ip = self._offsets(), []
+        at, ip = self._split_p(np.arange(self.n_p)), []  # each block's entries of P
         for name, n in self.single._p_blocks:
-            ip += (at[name] + (local if name in ("omega", "zeta") else np.arange(n))).tolist()
+            ip += at[name][local if name in ("omega", "zeta") else np.arange(n)].tolist()
         self._single_modes, self._single_p = local.tolist(), ip
         self._single_put = lambda v: ca.mtimes(E, v)
-
-    def _offsets(self) -> dict[str, int]:
-        """Where each block of the runtime parameter vector starts."""
-        out, i = {}, 0
-        for name, n in self._p_blocks:
-            out[name], i = i, i + n
-        return out
 
 
 _PRODUCTS: dict = {}  # (block rows, block columns, rows read, transposed) -> RailRows.product_function
