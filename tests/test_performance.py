@@ -148,6 +148,31 @@ def test_half_step_map_is_the_full_map(compiled, n):
     assert np.abs(Yb - Ya).max() < 1e-12 * np.abs(Ya).max()
 
 
+@pytest.mark.parametrize("compiled", [None, False])
+def test_smooth_track_inputs_take_no_memory_and_the_map_clears_what_it_wrote(compiled):
+    """On a smooth track the inputs are a read-only view of one zero (no array to allocate
+    and clear per ground chunk); the ground map keeps its input rows cleared between
+    undriven calls, and after an undriven call and a driven one (700 steps) an undriven
+    one (300 steps, then 900: its work arrays grown) gives bit for bit what a fresh map
+    gives on a real array of zeros."""
+    sim = Simulation(load_scenario().replace(grade="none"))
+    t = 0.5 * sim.sc.dt_s * np.arange(601)
+    U = sim.inputs(t, [0], sim.inputs.rail_columns)
+    assert U.shape == (len(sim.inputs.rail_columns), 601) and U.strides == (0, 0)
+    assert not U.flags.writeable and not U.any()
+    model, _, cols, used = _ground(compiled)
+    rng = np.random.default_rng(5)
+    driven = np.zeros((model.n_inputs, 1401))
+    driven[cols] = 1e-3 * rng.standard_normal((len(cols), 1401))
+    x0 = 1e-3 * rng.standard_normal(model.n_states)
+    used.run_half_steps(x0, np.broadcast_to(np.zeros(()), (len(used.input_rows), 1401)))
+    used.run_half_steps(x0, driven[used.input_rows])
+    for n in (300, 900):
+        xa, Ya = used.run_half_steps(x0, np.broadcast_to(np.zeros(()), (len(used.input_rows), 2 * n + 1)))
+        xb, Yb = _ground(compiled)[3].run_half_steps(x0, np.zeros((len(used.input_rows), 2 * n + 1)))
+        assert np.array_equal(xa, xb) and np.array_equal(Ya, Yb) and Ya.any()
+
+
 def _base_inputs():
     return Simulation(load_scenario().replace(grade="normal"))
 

@@ -239,8 +239,17 @@ class HalfModalMap(HalfStepInputs):
         bufs = getattr(self._local, "bufs", None)
         if bufs is None or bufs[1].shape[0] < n + 1:
             bufs = (np.empty((2 * n + 1, self.nz)), np.empty((n + 1, 2 * self.nz)))
-            self._local.bufs = bufs
+            self._local.bufs, self._local.zero_rows = bufs, 0
         return bufs[0][:2 * n + 1], bufs[1][:n + 1]
+
+    def _zero_inputs(self, Pt: np.ndarray) -> None:
+        """``Pt`` (the leading rows of the kept input array) all zeros, cleared only where
+        a driven run wrote since the last clearing (``zero_rows``: the leading rows known to
+        be 0)."""
+        done = self._local.zero_rows
+        if done < Pt.shape[0]:
+            Pt[done:] = 0.0
+            self._local.zero_rows = Pt.shape[0]
 
     def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
         """n steps with the inputs at the 2n + 1 half steps (U: the rows :attr:`input_rows`
@@ -252,8 +261,9 @@ class HalfModalMap(HalfStepInputs):
         Pt, S = self._work(n)
         if driven:
             np.matmul(U.T, self.Bt, out=Pt)  # row j: the modal image of the inputs at half step j
+            self._local.zero_rows = 0
         else:
-            Pt.fill(0.0)
+            self._zero_inputs(Pt)
         S[0, :self.nz], S[0, self.nz:] = self.Vinv @ x0, Pt[0]
         Q = Pt[1:].reshape(n, 2 * self.nz)  # row k: (p_2k+1, p_2k+2)
         if self.recursion is not None:

@@ -17,6 +17,8 @@ from ..vehicle.interface import VehicleInterface
 
 __all__ = ["RailInputs"]
 
+_ZERO = np.zeros(())  # the one value of a smooth track's inputs (np.broadcast_to views of it)
+
 
 class RailInputs:
     """Inputs of the vehicles starting at ``X0`` (m) and moving at ``speed`` (m/s) over
@@ -64,14 +66,16 @@ class RailInputs:
         """Inputs of the given vehicles (default all) at times ``t``: array
         (n_inputs * n_vehicles, len(t)), vehicle by vehicle; with ``columns`` (sorted input
         columns holding every rail input, e.g. :attr:`rail_columns`) only those rows of each
-        vehicle, in that order (the others are zero)."""
+        vehicle, in that order (the others are zero).  On a smooth track (:attr:`is_zero`)
+        a read-only array of zeros that takes no memory (a ground phase of 2048 steps would
+        otherwise allocate and clear megabytes for nothing)."""
         V = self.speed
         vehicles = list(range(len(self.X0))) if vehicles is None else list(vehicles)
         Nv = len(vehicles)
         nu, plan = self._layout(columns)
-        U = np.zeros((Nv, nu, len(t)))
         if self.profile.is_zero or Nv == 0:
-            return U.reshape(Nv * nu, len(t))
+            return np.broadcast_to(_ZERO, (Nv * nu, len(t)))
+        U = np.zeros((Nv, nu, len(t)))
         Xc = self.X0[vehicles][:, None] + V * t[None, :]  # (Nv, T)
         scale = (1.0, V, V * V)  # d^n/dt^n = V^n d^n/dx^n
         for offsets, orders, items in plan:
