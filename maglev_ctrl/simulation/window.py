@@ -100,7 +100,8 @@ class GirderWindow:
     def runtime_parameters(self) -> dict[str, np.ndarray]:
         """The runtime data of the window's modes (``sub``'s) and ``present``: per unit 1,
         0 for a phantom (the compiled step then runs its first unit alone)."""
-        return dict(self.sub.runtime_parameters(), present=np.r_[np.ones(self.count), np.zeros(self.width - self.count)])
+        present = np.r_[np.ones(self.count), np.zeros(self.width - self.count)]
+        return dict(self.sub.runtime_parameters(), present=present)
 
     def to_window(self, v: np.ndarray) -> np.ndarray:
         """The window's modal vector of a layout modal vector ``v`` (the phantoms' modes 0)."""
