@@ -272,7 +272,7 @@ class HalfModalMap(HalfStepInputs):
             c0, ch, c1 = self.stages
             W = _apply(c0, Pt[0:-1:2]) + _apply(ch, Pt[1::2]) + _apply(c1, Pt[2::2])
             self._filter(W, S)
-        return self._outputs(S, U[self.dpos, 0:-1:2])
+        return self._outputs(S, U[self.dpos, 0:-1:2] if driven else None)
 
     def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
         """Steps with inputs U0, Uh, U1 (nu x n): returns (x_end, Y (n_rec x n)), Y at the
@@ -290,11 +290,12 @@ class HalfModalMap(HalfStepInputs):
             self._filter(W, S)
         return self._outputs(S, U0[self.dcols])
 
-    def _outputs(self, S: np.ndarray, Ud: np.ndarray):
-        """x_end and Y from the carried states S and the inputs the feed-through reads."""
+    def _outputs(self, S: np.ndarray, Ud: np.ndarray | None):
+        """x_end and Y from the carried states S and the inputs the feed-through reads
+        (None: all zero, no feed-through)."""
         n, nz = S.shape[0] - 1, self.nz
         Y = self.CV @ S[:n, :nz].T
-        if len(self.drows):
+        if len(self.drows) and Ud is not None:
             Y[self.drows] += self.D @ Ud
         return self.V @ S[n, :nz], Y
 
