@@ -95,12 +95,11 @@ class FixedStepLoop:
         if plan.timeline.segments:  # one segment: the parked vehicles on their window
             seg = plan.timeline.segments[0]
             win, cm, _ = self.kernels[seg.first_unit]
-            nx, nw, K = self.nxe, cm.nm, cm.n_vehicles
+            nx, K = self.nxe, cm.n_vehicles
             X = cm.static_state(self._parameters(cm, win, seg, 0.0))
             for s, i in enumerate(seg.active):
                 self.xv[i] = X[s * nx:(s + 1) * nx]
-            self.q[win.index], self.qd[win.index] = win.from_window(X[nx * K:nx * K + nw]), \
-                win.from_window(X[nx * K + nw:])
+            self.q[win.index], self.qd[win.index] = win.pair_from_window(X[nx * K:])
         if mode_index is not None:
             self.qd[mode_index] += mode_velocity
         for i, dx in parked_vehicle_offsets(plan.sc, plan.model).items():  # scenario.initial_gap_loop
@@ -267,7 +266,7 @@ class FixedStepLoop:
         end state."""
         plan, rec, act, K = self.plan, self.rec, seg.active, cm.n_vehicles
         h, nx, nm, n_read = plan.sc.dt_s, self.nxe, plan.n_modes, len(plan.read_outputs)
-        idx, free, nw = win.index, win.free, cm.nm
+        idx, free = win.index, win.free
         keep = np.flatnonzero(on_grid[j:j + k])
         # one gather: the rows the run reads (plan.read_outputs) of the occupied slots' outputs
         Y, G = Y[np.ix_(self._read_rows(cm, len(act)), keep)], G[:, keep]
@@ -277,10 +276,10 @@ class FixedStepLoop:
             for s, i in enumerate(act):
                 rec.store_vehicle(i, n, Y[s * n_read:(s + 1) * n_read])
             Q, QDD = np.empty((nm, len(keep))), np.empty((nm, len(keep)))
-            Q[idx], QDD[idx] = win.from_window(G[:nw]), win.from_window(G[nw:])
+            Q[idx], QDD[idx] = win.pair_from_window(G)
             Q[free], QDD[free] = Qf[:, keep], QDDf[:, keep]
             rec.store_girder(n, Q, QDD)
-        self.q[idx], self.qd[idx] = win.from_window(Xe[nx * K:nx * K + nw]), win.from_window(Xe[nx * K + nw:])
+        self.q[idx], self.qd[idx] = win.pair_from_window(Xe[nx * K:])
         self.q[free], self.qd[free] = qf, qdf
         for s, i in enumerate(act):
             self.xv[i] = Xe[s * nx:(s + 1) * nx]

@@ -116,6 +116,12 @@ class GirderWindow:
         array (modes x steps)."""
         return w[self.local] if self.padded else w
 
+    def pair_from_window(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`from_window` of both halves of a stacked pair ``[a; b]`` of window
+        vectors or arrays (``q`` and ``q'`` of a state, ``q`` and ``q''`` of a record)."""
+        nw = w.shape[0] // 2
+        return self.from_window(w[:nw]), self.from_window(w[nw:])
+
     def structure_key(self) -> tuple:
         """What a compiled kernel of this window bakes in (the sub-model's structure)."""
         return self.sub.structure_key()
