@@ -149,28 +149,32 @@ def test_half_step_map_is_the_full_map(compiled, n):
 
 
 @pytest.mark.parametrize("compiled", [None, False])
-def test_smooth_track_inputs_take_no_memory_and_the_map_clears_what_it_wrote(compiled):
+def test_smooth_track_inputs_take_no_memory_and_the_free_map_is_the_recursion(compiled):
     """On a smooth track the inputs are a read-only view of one zero (no array to allocate
-    and clear per ground chunk); the ground map keeps its input rows cleared between
-    undriven calls, and after an undriven call and a driven one (700 steps) an undriven
-    one (300 steps, then 900: its work arrays grown) gives bit for bit what a fresh map
-    gives on a real array of zeros."""
+    per ground chunk).  An undriven call from a state not at rest (a run-out) takes the
+    cumulative products ``z_k = mu z_k-1``: its end state and outputs equal the block
+    recursion's with explicit zero inputs (compiled or filtered) to 1e-13 of their size
+    (bit for bit on the development machine), over 300 steps and then 900 (its work
+    array grown) after a driven call, and those of the full complex map to 1e-12."""
     sim = Simulation(load_scenario().replace(grade="none"))
     t = 0.5 * sim.sc.dt_s * np.arange(601)
     U = sim.inputs(t, [0], sim.inputs.rail_columns)
     assert U.shape == (len(sim.inputs.rail_columns), 601) and U.strides == (0, 0)
     assert not U.flags.writeable and not U.any()
-    model, _, cols, used = _ground(compiled)
+    model, full, cols, used = _ground(compiled)
     rng = np.random.default_rng(5)
     driven = np.zeros((model.n_inputs, 1401))
     driven[cols] = 1e-3 * rng.standard_normal((len(cols), 1401))
     x0 = 1e-3 * rng.standard_normal(model.n_states)
-    used.run_half_steps(x0, np.broadcast_to(np.zeros(()), (len(used.input_rows), 1401)))
     used.run_half_steps(x0, driven[used.input_rows])
     for n in (300, 900):
         xa, Ya = used.run_half_steps(x0, np.broadcast_to(np.zeros(()), (len(used.input_rows), 2 * n + 1)))
-        xb, Yb = _ground(compiled)[3].run_half_steps(x0, np.zeros((len(used.input_rows), 2 * n + 1)))
-        assert np.array_equal(xa, xb) and np.array_equal(Ya, Yb) and Ya.any()
+        zeros = np.zeros((model.n_inputs, n))
+        xb, Yb = used.run(x0, zeros, zeros, zeros)  # the block recursion, inputs 0
+        xc, Yc = full.run(x0, zeros, zeros, zeros)
+        assert Ya.shape == Yb.shape == (used.n_out, n) and Ya.any()
+        assert np.abs(xa - xb).max() <= 1e-13 * np.abs(xb).max() and np.abs(Ya - Yb).max() <= 1e-13 * np.abs(Yb).max()
+        assert np.abs(xa - xc).max() < 1e-12 * np.abs(xc).max() and np.abs(Ya - Yc).max() < 1e-12 * np.abs(Yc).max()
 
 
 def _base_inputs():

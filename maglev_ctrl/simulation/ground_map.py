@@ -21,7 +21,9 @@ of the full complex map:
   :data:`BlockRecursion.K` steps through CasADi's buffer interface, no argument
   conversion), or, without a compiler, as one first-order filter per mode;
 * a chunk that starts at rest with zero inputs returns at once (a smooth track: the
-  vehicle stays exactly at rest).
+  vehicle stays exactly at rest); a chunk with zero inputs from a state that is not at
+  rest (a smooth track's run-out) is the recursion without inputs, ``z_k = mu z_k-1``,
+  as one cumulative product per kind of mode (real, pair).
 
 The results agree with the solver's to rounding (the regression reference holds to 1e-10).
 """
@@ -238,18 +240,26 @@ class HalfModalMap(HalfStepInputs):
         steps into a new array, 1 ms into a kept one)."""
         bufs = getattr(self._local, "bufs", None)
         if bufs is None or bufs[1].shape[0] < n + 1:
-            bufs = (np.empty((2 * n + 1, self.nz)), np.empty((n + 1, 2 * self.nz)))
-            self._local.bufs, self._local.zero_rows = bufs, 0
+            bufs = self._local.bufs = (np.empty((2 * n + 1, self.nz)), np.empty((n + 1, 2 * self.nz)))
         return bufs[0][:2 * n + 1], bufs[1][:n + 1]
 
-    def _zero_inputs(self, Pt: np.ndarray) -> None:
-        """``Pt`` (the leading rows of the kept input array) all zeros, cleared only where
-        a driven run wrote since the last clearing (``zero_rows``: the leading rows known to
-        be 0)."""
-        done = self._local.zero_rows
-        if done < Pt.shape[0]:
-            Pt[done:] = 0.0
-            self._local.zero_rows = Pt.shape[0]
+    def _free(self, x0: np.ndarray, n: int) -> np.ndarray:
+        """The modal states of n steps without input from x0 ((n + 1) x nz, row k after k
+        steps): with zero inputs the recursion is ``z_k+1 = mu z_k``, each real mode a
+        product by its mu and each pair's member one complex product (the 2x2 block's
+        four products and two sums, in the same roundings), so one cumulative product
+        per kind gives the recursion's numbers without its input rows (for a smooth
+        track's run-out: 0.3 against 4.5 ms for 1563 steps of the 3D vehicle)."""
+        Z = getattr(self._local, "free", None)
+        if Z is None or Z.shape[0] < n + 1:
+            Z = self._local.free = np.empty((n + 1, self.nz))
+        Z = Z[:n + 1]
+        Z[0] = self.Vinv @ x0
+        real, pairs = Z[:, :self.p0], Z[:, self.p0:].view(complex)
+        real[1:], pairs[1:] = self.mu_r, self.mu_p
+        np.multiply.accumulate(real, axis=0, out=real)
+        np.multiply.accumulate(pairs, axis=0, out=pairs)
+        return Z
 
     def run_half_steps(self, x0: np.ndarray, U: np.ndarray, t0: float = 0.0):
         """n steps with the inputs at the 2n + 1 half steps (U: the rows :attr:`input_rows`
@@ -258,12 +268,10 @@ class HalfModalMap(HalfStepInputs):
         driven = U.any()  # a smooth track gives zero inputs
         if not driven and not x0.any():  # at rest without input: exactly at rest
             return np.zeros_like(x0), np.zeros((self.n_out, n))
+        if not driven:
+            return self._outputs(self._free(x0, n), None)
         Pt, S = self._work(n)
-        if driven:
-            np.matmul(U.T, self.Bt, out=Pt)  # row j: the modal image of the inputs at half step j
-            self._local.zero_rows = 0
-        else:
-            self._zero_inputs(Pt)
+        np.matmul(U.T, self.Bt, out=Pt)  # row j: the modal image of the inputs at half step j
         S[0, :self.nz], S[0, self.nz:] = self.Vinv @ x0, Pt[0]
         Q = Pt[1:].reshape(n, 2 * self.nz)  # row k: (p_2k+1, p_2k+2)
         if self.recursion is not None:
@@ -272,7 +280,7 @@ class HalfModalMap(HalfStepInputs):
             c0, ch, c1 = self.stages
             W = _apply(c0, Pt[0:-1:2]) + _apply(ch, Pt[1::2]) + _apply(c1, Pt[2::2])
             self._filter(W, S)
-        return self._outputs(S, U[self.dpos, 0:-1:2] if driven else None)
+        return self._outputs(S, U[self.dpos, 0:-1:2])
 
     def run(self, x0: np.ndarray, U0: np.ndarray, Uh: np.ndarray, U1: np.ndarray, t0: float = 0.0):
         """Steps with inputs U0, Uh, U1 (nu x n): returns (x_end, Y (n_rec x n)), Y at the
