@@ -388,6 +388,28 @@ def test_free_vibration_is_the_damped_oscillator(g):
     np.testing.assert_array_equal(qq, np.ones(mm.n_modes))
 
 
+@pytest.mark.parametrize("n", [0, 1, 63, 64, 65, 1563])
+def test_free_vibration_steps_are_the_closed_form(n):
+    """free_vibration_steps (a uniform grid: two complex exponentials per time, in blocks)
+    equals free_vibration at the same times to 1e-14 of each quantity's peak, for modes
+    from 3 Hz to 1.6 kHz with 1-20 % damping; q'' is the equation's acceleration."""
+    from maglev_ctrl.guideway.modal import free_vibration, free_vibration_steps
+
+    rng = np.random.default_rng(n)
+    w, z = np.geomspace(20.0, 1e4, 12), np.linspace(0.01, 0.2, 12)
+    q0, v0 = rng.standard_normal(12) * 1e-3, rng.standard_normal(12) * 1e-3 * w
+    h = 5e-4
+    got = free_vibration_steps(q0, v0, w, z, h, n)
+    ref = free_vibration(q0[:, None], v0[:, None], w[:, None], z[:, None], (np.arange(n) * h)[None, :])
+    for x, r in zip(got, ref):
+        assert x.shape == (12, n)
+        if n:
+            assert np.abs(x - r).max() <= 1e-14 * np.abs(r).max()
+    if n:
+        np.testing.assert_allclose(got[2], -2 * z[:, None] * w[:, None] * got[1] - w[:, None] ** 2 * got[0],
+                                   rtol=0, atol=1e-14 * np.abs(got[2]).max())
+
+
 def test_locator_is_half_open_in_numpy_and_casadi(g):
     """A point exactly at a support belongs to the span that starts there (x = start) and not
     to the one that ends there (x = end), in both back ends of the one locator."""

@@ -10,7 +10,7 @@
    step boundaries); the modes outside the window take the same RK4 steps unloaded
    (:class:`~.window.FreeRK4`), so the result is that of every mode in the kernel;
 3. between and after, the girder modes vibrate freely in closed form
-   (:meth:`~maglev_ctrl.guideway.modal.ModalModel.free_vibration`, exact).
+   (:meth:`~maglev_ctrl.guideway.modal.ModalModel.free_steps`, exact).
 
 With a loop delay (:class:`~.kernel.DelayLine`) every vehicle state carries its delay
 buffer (``coupled.nx_ext`` values) through all phases, and every compiled call gets the
@@ -165,14 +165,13 @@ class FixedStepLoop:
         """The girder modes in free vibration from the girder's current step to n1."""
         if n1 <= self.n_girder:
             return
-        h, modes = self.plan.sc.dt_s, self.plan.modes
-        tau = np.arange(n1 - self.n_girder) * h
+        h, modes, n = self.plan.sc.dt_s, self.plan.modes, n1 - self.n_girder
         if self.plan.n_modes and not (self.q.any() or self.qd.any()):
-            self.rec.girder_at_rest(self.n_girder, len(tau))  # exactly at rest: stays so
+            self.rec.girder_at_rest(self.n_girder, n)  # exactly at rest: stays so
         elif self.plan.n_modes:
-            Q, _, QDD = modes.free_vibration(self.q, self.qd, tau)
+            Q, _, QDD = modes.free_steps(self.q, self.qd, h, n)
             self.rec.store_girder(self.n_girder, Q, QDD)
-            self.q, self.qd, _ = modes.free_vibration(self.q, self.qd, len(tau) * h)
+            self.q, self.qd, _ = modes.free_vibration(self.q, self.qd, n * h)
         done, self.n_girder = n1 - self.n_girder, n1  # first: a progress callback may raise KeyboardInterrupt
         self.progress(done)
 
