@@ -180,6 +180,24 @@ def test_weighted_rms_of_a_sine():
         comfort.weighting_gain("Wz", [1.0])
 
 
+@pytest.mark.parametrize("n", [2, 7199, 7200])
+def test_one_segment_psd_is_welch(n):
+    """The one-segment periodogram of the Sperling index equals scipy.signal.welch with the
+    same segment (the whole record, Hann window, constant detrend) to 1e-13 of its peak,
+    for even and odd lengths; the index of a record shorter than one segment is the
+    index from that PSD."""
+    from scipy.signal import welch
+
+    rng = np.random.default_rng(n)
+    a, dt = rng.standard_normal(n) + 0.3, 5e-4
+    w = comfort._hann(n)
+    f, P = comfort._periodogram(a, 1 / dt, w)
+    fr, Pr = welch(a, fs=1 / dt, nperseg=n, window=w, detrend="constant")
+    assert np.array_equal(f, fr) and np.abs(P - Pr).max() <= 1e-13 * Pr.max()
+    if n > 100:
+        assert comfort.sperling_index(a, dt) == pytest.approx(comfort.sperling_index_from_psd(fr, Pr), rel=1e-12)
+
+
 def test_sperling_index():
     """Sperling's index of a 2 Hz sine of amplitude 10 cm/s^2 is (B^2 a^2 / 2)^0.15 from the
     PSD and from the time history; it scales as a^(2/6.67); lateral weighs 1.25 x vertical."""

@@ -190,8 +190,24 @@ def sperling_index(acc: np.ndarray, dt: float, direction: str = "vertical", t_mi
         raise ParameterError(f"sperling_index: dt = {dt!r}; expected a positive sample time in s")
     a = np.asarray(acc, float)[int(round(t_min_s / dt)):]
     nper = min(len(a), int(2 ** np.ceil(np.log2(20.0 / dt))))  # 20 s segments: 0.05 Hz resolution
-    f, P = welch(a, fs=1 / dt, nperseg=nper, window=_hann(nper) if nper > 0 else "hann", detrend="constant")
+    if nper == len(a) > 1:  # one segment: Welch's estimate is the Hann-windowed periodogram
+        f, P = _periodogram(a, 1 / dt, _hann(nper))
+    else:
+        f, P = welch(a, fs=1 / dt, nperseg=nper, window=_hann(nper) if nper > 0 else "hann", detrend="constant")
     return sperling_index_from_psd(f, P, direction)
+
+
+def _periodogram(a: np.ndarray, fs: float, window: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.signal.welch`` of ``a`` when its one segment is the whole record (``nperseg =
+    len(a)``, detrend 'constant', density scaling, one-sided): the mean removed, the window
+    applied, ``|rfft|^2 / (fs sum w^2)``, doubled except at 0 Hz and Nyquist.  The same
+    numbers to rounding (5e-15 of the peak), without Welch's segment machinery (a run's
+    record shorter than 20 s: 0.07 against 0.54 ms for 7200 samples)."""
+    from scipy import fft
+
+    P = np.abs(fft.rfft((a - a.mean()) * window)) ** 2 / (fs * np.dot(window, window))
+    P[1:None if len(a) % 2 else -1] *= 2
+    return fft.rfftfreq(len(a), 1 / fs), P
 
 
 @functools.lru_cache(maxsize=8)
