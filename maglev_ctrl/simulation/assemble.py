@@ -69,22 +69,24 @@ class Extremes:
 class _Batch:
     """Consecutive chunks of one stream (arrays with the steps along their last axis), kept
     until :data:`BATCH` steps are together and then handed to ``process(n0, *arrays)`` at
-    once (a chunk of BATCH steps or more, with nothing waiting, goes on directly)."""
+    once (a chunk of BATCH steps or more goes on directly, after what is waiting)."""
 
     def __init__(self, process):
         self.process = process
         self.n0, self.n, self.parts = 0, 0, []
 
-    def add(self, n0: int, *arrays: np.ndarray) -> None:
+    def add(self, n0: int, *arrays: np.ndarray, owned: bool = False) -> None:
+        """Chunk of steps n0, n0 + 1, ...; a chunk that waits is copied (the caller may reuse
+        its arrays) unless ``owned`` (arrays the caller hands over and never writes again)."""
         n = arrays[0].shape[1]
-        if self.parts and n0 != self.n0 + self.n:
+        if self.parts and (n0 != self.n0 + self.n or n >= BATCH):
             self.flush()
-        if not self.parts and n >= BATCH:
+        if n >= BATCH:
             self.process(n0, *arrays)
             return
         if not self.parts:
             self.n0 = n0
-        self.parts.append(tuple(np.array(a) for a in arrays))  # copies: the caller may reuse its arrays
+        self.parts.append(arrays if owned else tuple(np.array(a) for a in arrays))
         self.n += n
         if self.n >= BATCH:
             self.flush()
@@ -197,15 +199,16 @@ class Recorder:
         return slice(first - n0, first - n0 + n * self.every, self.every), slice(first // self.every,
                                                                                 first // self.every + n)
 
-    def store_vehicle(self, i: int, n0: int, Y: np.ndarray) -> None:
+    def store_vehicle(self, i: int, n0: int, Y: np.ndarray, owned: bool = False) -> None:
         """Outputs of vehicle i at steps n0, n0 + 1, ...: the rows of ``plan.read_outputs``,
         i.e. those of ``plan.record`` (stored and tracked), then those of ``plan.tracked``
-        when present (for the magnet summaries only); every phase hands them in this order."""
+        when present (for the magnet summaries only); every phase hands them in this order.
+        ``owned``: the caller never writes ``Y`` again (it is kept without a copy)."""
         if Y.shape[1] == 0:
             return
         if self.plan.record:
             self._fed(self._vehicle_ext[i])
-        self._batches[i].add(n0, Y)
+        self._batches[i].add(n0, Y, owned=owned)
 
     def vehicle_at_rest(self, i: int, n0: int, n: int) -> None:
         """Vehicle i is exactly at rest at steps n0 .. n0 + n - 1 (every output zero): what
@@ -247,12 +250,13 @@ class Recorder:
             out.append((src, idx, rows, names, self.store.block(f"girder{k + 1}", names, n_keep)))
         return out
 
-    def store_girder(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
-        """Girder channels from the modal histories q, q'' (modes x steps) from step n0."""
+    def store_girder(self, n0: int, Q: np.ndarray, QDD: np.ndarray, owned: bool = False) -> None:
+        """Girder channels from the modal histories q, q'' (modes x steps) from step n0
+        (``owned``: as for :meth:`store_vehicle`)."""
         if Q.shape[1] == 0 or not self.maps:
             return
         self._fed(self._girder_ext)
-        self._girder_batch.add(n0, Q, QDD)
+        self._girder_batch.add(n0, Q, QDD, owned=owned)
 
     def _girder_steps(self, n0: int, Q: np.ndarray, QDD: np.ndarray) -> None:
         n = Q.shape[1]

@@ -157,7 +157,7 @@ class FixedStepLoop:
             k = min(GROUND_CHUNK, n1 - n0)
             U = self.inputs(n0 * h + 0.5 * h * np.arange(2 * k + 1), [i], self.ground.input_rows)
             self.xv[i], Y = self.ground.run_half_steps(self.xv[i], U, n0 * h)
-            self.rec.store_vehicle(i, n0, Y)
+            self.rec.store_vehicle(i, n0, Y, owned=True)
             self.done_v[i] = n0 + k
             self.progress(k)
 
@@ -170,7 +170,7 @@ class FixedStepLoop:
             self.rec.girder_at_rest(self.n_girder, n)  # exactly at rest: stays so
         elif self.plan.n_modes:
             Q, _, QDD = modes.free_steps(self.q, self.qd, h, n)
-            self.rec.store_girder(self.n_girder, Q, QDD)
+            self.rec.store_girder(self.n_girder, Q, QDD, owned=True)
             self.q, self.qd, _ = modes.free_vibration(self.q, self.qd, n * h)
         done, self.n_girder = n1 - self.n_girder, n1  # first: a progress callback may raise KeyboardInterrupt
         self.progress(done)
@@ -268,18 +268,21 @@ class FixedStepLoop:
         idx, free = win.index, win.free
         keep = np.flatnonzero(on_grid[j:j + k])
         # one gather: the rows the run reads (plan.read_outputs) of the occupied slots' outputs
-        Y, G = Y[np.ix_(self._read_rows(cm, len(act)), keep)], G[:, keep]
-        qf, qdf, Qf, QDDf = win.free_steps.run(self.q[free], self.qd[free], hs[j:j + k])
+        Y, G = Y[self._read_rows(cm, len(act))[:, None], keep], G[:, keep]
+        if len(free):  # the modes outside the window (none when it holds the layout)
+            qf, qdf, Qf, QDDf = win.free_steps.run(self.q[free], self.qd[free], hs[j:j + k])
         if len(keep):
             n = int(round(ts[j + keep[0]] / h))
             for s, i in enumerate(act):
-                rec.store_vehicle(i, n, Y[s * n_read:(s + 1) * n_read])
+                rec.store_vehicle(i, n, Y[s * n_read:(s + 1) * n_read], owned=True)
             Q, QDD = np.empty((nm, len(keep))), np.empty((nm, len(keep)))
             Q[idx], QDD[idx] = win.pair_from_window(G)
-            Q[free], QDD[free] = Qf[:, keep], QDDf[:, keep]
-            rec.store_girder(n, Q, QDD)
+            if len(free):
+                Q[free], QDD[free] = Qf[:, keep], QDDf[:, keep]
+            rec.store_girder(n, Q, QDD, owned=True)
         self.q[idx], self.qd[idx] = win.pair_from_window(Xe[nx * K:])
-        self.q[free], self.qd[free] = qf, qdf
+        if len(free):
+            self.q[free], self.qd[free] = qf, qdf
         for s, i in enumerate(act):
             self.xv[i] = Xe[s * nx:(s + 1) * nx]
         j += k
