@@ -202,10 +202,13 @@ def _periodogram(a: np.ndarray, fs: float, window: np.ndarray) -> tuple[np.ndarr
     len(a)``, detrend 'constant', density scaling, one-sided): the mean removed, the window
     applied, ``|rfft|^2 / (fs sum w^2)``, doubled except at 0 Hz and Nyquist.  The same
     numbers to rounding (5e-15 of the peak), without Welch's segment machinery (a run's
-    record shorter than 20 s: 0.07 against 0.54 ms for 7200 samples)."""
+    record shorter than 20 s: 0.07 against 0.54 ms for 7200 samples).  The window's energy is
+    summed as Welch sums it, not by a BLAS dot product, whose last bit depends on where the
+    array lies in memory (two processes gave two values: a parallel sweep's table differed
+    from one process's)."""
     from scipy import fft
 
-    P = np.abs(fft.rfft((a - a.mean()) * window)) ** 2 / (fs * np.dot(window, window))
+    P = np.abs(fft.rfft((a - a.mean()) * window)) ** 2 / (fs * (window * window).sum())
     P[1:None if len(a) % 2 else -1] *= 2
     return fft.rfftfreq(len(a), 1 / fs), P
 
