@@ -248,8 +248,9 @@ class HalfModalMap(HalfStepInputs):
         steps): with zero inputs the recursion is ``z_k+1 = mu z_k``, each real mode a
         product by its mu and each pair's member one complex product (the 2x2 block's
         four products and two sums, in the same roundings), so one cumulative product
-        per kind gives the recursion's numbers without its input rows (for a smooth
-        track's run-out: 0.3 against 4.5 ms for 1563 steps of the 3D vehicle)."""
+        per kind gives the recursion's numbers without its input rows (the base case's
+        smooth run-out of 1563 steps, the map with its outputs: 2.2-2.5 against 3.6-3.8 ms
+        CPU in the run)."""
         Z = getattr(self._local, "free", None)
         if Z is None or Z.shape[0] < n + 1:
             Z = self._local.free = np.empty((n + 1, self.nz))
