@@ -10,7 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from maglev_ctrl.simulation.kernel import GroundSolver, rail_terms
+from maglev_ctrl.simulation.kernel import GroundSolver, coupled_model, rail_terms
 from maglev_ctrl.guideway.girder import point_load_static_response
 from maglev_ctrl.config.params import ParameterError, default_params
 from maglev_ctrl.simulation.results import SimulationResult
@@ -232,6 +232,40 @@ def test_ground_solver_equals_compiled_step(short):
     np.testing.assert_allclose(np.array(Y2), Y, atol=1e-9 * np.abs(Y).max())
     np.testing.assert_allclose(np.array(Xe).ravel()[:cm.nx], x_end, atol=1e-9 * np.abs(x_end).max())
 
+
+
+def test_padding_steps_leave_the_state_and_split_calls_equal_one():
+    """A segment's last compiled call is padded with steps of h = 0 (whole blocks of them
+    take the girder-alone case, no vehicle evaluated): 64 steps of the 2D vehicle moving
+    over the base-case span, with random rail inputs, give the same end state and records
+    as one call of 64 steps when taken as two calls of 21 and 43 steps, each padded to 64
+    (the split falls inside a block, which must then run its 5 real steps).  The first
+    call's 21 records are those of the whole call bit for bit; the second call starts its
+    rows at 21 h instead of 20 h + h, so it agrees to 1e-12 of each record's peak."""
+    sim = Simulation(load_scenario(overrides={"scenario.model": "2d"}))
+    h, n, k = sim.sc.dt_s, 64, 21
+    cm = coupled_model(sim.model, 1, sim.modes, sim.p["guideway.torsion_coupling"],
+                       ("bogie1.sensor1.gap", "bogie1.loop1.current"), 0)
+    P = cm.parameter_vector(sim.sc.speed, [float(sim.layout.span_starts[0]) + 6.0], sim.modal_parameters)
+    rng = np.random.default_rng(5)
+    U = [1e-4 * rng.standard_normal((sim.model.n_inputs, n)) for _ in range(3)]
+    chunk = cm.chunk(n, compiled=False)
+    t = h * np.arange(n)[None, :]
+    X_all, Y_all, G_all = (np.asarray(a) for a in chunk(cm.static_state(P), t, np.full((1, n), h), *U, P))
+
+    def part(X, j0, m):  # steps j0 .. j0 + m - 1, then n - m padding steps
+        tt, hh = np.zeros((1, n)), np.zeros((1, n))
+        tt[0, :m], hh[0, :m] = t[0, j0:j0 + m], h
+        Us = [np.pad(u[:, j0:j0 + m], ((0, 0), (0, n - m))) for u in U]
+        return (np.asarray(a) for a in chunk(X, tt, hh, *Us, P))
+
+    X1, Y1, G1 = part(cm.static_state(P), 0, k)
+    X2, Y2, G2 = part(X1, k, n - k)
+    assert np.array_equal(Y1[:, :k], Y_all[:, :k]) and np.array_equal(G1[:, :k], G_all[:, :k])
+    assert np.abs(Y_all).max(axis=1).min() > 0 and np.abs(X_all - cm.static_state(P)[:, None]).max() > 0
+    for got, ref in ((Y2[:, :n - k], Y_all[:, k:]), (G2[:, :n - k], G_all[:, k:]), (X2, X_all)):
+        scale = np.abs(ref).max(axis=1, keepdims=True)
+        assert np.all(np.abs(got - ref) <= 1e-12 * scale + 1e-300), (np.abs(got - ref) / scale).max()
 
 def test_uncompiled_path_gives_the_same_result(short):
     sc = short.scenario(model="2d", **{"output.vehicle_channels": ["gaps"]})

@@ -588,14 +588,16 @@ class CoupledModel:
         dedicated = list(range(min(self.n_vehicles, DEDICATED_COUNTS) + 1))
         return dedicated + ([ANY_COUNT] if self.n_vehicles > DEDICATED_COUNTS else [])
 
-    def _by_count(self, name: str, ins: list, names: list, outs: list, case, alone: bool = False) -> ca.Function:
+    def _by_count(self, name: str, ins: list, names: list, outs: list, case, alone: bool = False,
+                  idle=None) -> ca.Function:
         """``name(*ins) -> outs``: a switch on the number of occupied slots (the sum of the
         ``occupied`` flags of ``P``, an input), case ``n`` of :meth:`counts` being
         ``case(n)`` (MX outputs of ``ins``, a function of the n first slots, or, for
         :data:`ANY_COUNT`, of every slot, each evaluated only when occupied): only the
         occupied slots' vehicle functions are evaluated.  With ``alone``, a second set of
         cases, ``case(n, True)``, runs when the second unit is a phantom (its ``present``
-        flag 0): each case writes its outputs in place, so the switch copies nothing."""
+        flag 0): each case writes its outputs in place, so the switch copies nothing.
+        ``idle`` (an MX flag of ``ins``) selects case 0, no slot evaluated, where it is 1."""
         counts = self.counts()
         cases = [ca.Function(f"{name}_{n}", ins, case(n), names, outs) for n in counts]
         pp = self._split_p(ins[names.index("P")])
@@ -604,6 +606,8 @@ class CoupledModel:
             cases += [ca.Function(f"{name}_alone_{n}", ins, case(n, True), names, outs) for n in counts]
             # every count past the dedicated ones is the last case of its set
             index = ca.fmin(index, len(counts) - 1) + len(counts) * (1 - pp["present"][1])
+        if idle is not None:
+            index = ca.if_else(idle, 0, index)
         switch = ca.Function.conditional(name + "_by_count", cases[:-1], cases[-1])
         return ca.Function(name, ins, switch.call([index, *ins]), names, outs)
 
@@ -783,8 +787,10 @@ class CoupledModel:
             q, qd = (S[2], S[3]) if put is None else (put(S[2]), put(S[3]))
             return [self._join_state(S[0], S[1], rest, q, qd), ca.horzcat(*Ys), ca.horzcat(*Gs)]
 
+        # a block of padding steps only (h = 0: the last call of a segment) moves nothing and
+        # records nothing: case 0, the girder alone, takes its steps without the vehicles
         return self._by_count("coupled_step" if n_block == 1 else f"coupled_steps_{n_block}", ins, names,
-                              ["Xn", "Y", "G"], case, alone=self.single is not None)
+                              ["Xn", "Y", "G"], case, alone=self.single is not None, idle=ca.sum2(h) == 0)
 
     def _rk4_function(self, count) -> ca.Function:
         """One RK4 step of ``count`` occupied slots (:meth:`counts`) and the girder
