@@ -88,14 +88,18 @@ MAX_UNITS = 4  # a large generated file is compiled as at most this many units s
 NATIVE_FLAG = "-march=native"  # the option of a request(native=True) library (see the module text)
 UNFUSED_FLAG = "-ffp-contract=off"  # with it: no fused multiply-add, the portable build's numbers bit for bit
 # the options of the units of loop code (csplit.Unit.loops: the MX glue) of a split file
-# built at OPTIMIZE: no inlining of the helper loops, and only the loops that vectorise
-# without peeling or versioning (measured: the 16-slot kernel's glue 14.7 -> 4.7 s of gcc
-# time, the kernel within 2 %; plain -O1 made it 14 % slower).  -fexpensive-optimizations
+# built at OPTIMIZE: no inlining of the helper loops (measured: the 16-slot kernel's glue
+# 14.7 -> 4.7 s of gcc time, the kernel within 2 %; plain -O1 made it 14 % slower), and
+# the loops vectorised where that needs no run-time alias check: the glue's loops run over
+# w + constant offsets, which gcc tells apart, but over 146 or 30 entries, which the
+# "very-cheap" model left scalar for want of a whole number of vectors (measured with
+# "cheap": the base case's kernel 6.3-6.6 against 7.4-8.0 ms, the 10-car train's 78
+# against 88-91 ms; first runs with an empty cache within 0.5 s).  -fexpensive-optimizations
 # is what lets gcc insert ``vzeroupper`` after the loops' 256-bit vector code: without it a
 # vehicle function called next ran every libm call (the nonlinear magnet's fmax, fmin) in
 # the slow mixed AVX/SSE state, and the nonlinear kernel took 6x as long; its compile time
 # is within the noise (2.1-2.7 against 2.5-3.0 s for the train kernel's loop unit)
-LOOP_FLAGS = ("-O1", "-ftree-loop-vectorize", "-fvect-cost-model=very-cheap", "-fexpensive-optimizations")
+LOOP_FLAGS = ("-O1", "-ftree-loop-vectorize", "-fvect-cost-model=cheap", "-fexpensive-optimizations")
 # added to a unit of straight-line code (csplit.Unit: CasADi's SX functions) built at
 # OPTIMIZE that holds a function of LONG_FUNCTION lines or more: gcc's value numbering walks
 # the aliasing stores of a load up to 1000 times by default, and in one basic block of
