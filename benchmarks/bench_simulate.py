@@ -9,7 +9,11 @@ Cases (3D vehicle, the parameter files' values):
   7200 steps of 0.5 ms), smooth track and normal irregularity: the whole
   ``Simulation(scenario).run()`` (set-up included, compiled code cached) against the
   solve_ivp RK45 baseline of ``baseline_numpy.py`` (target >= 100x), with the baseline's
-  agreement check (peak midspan deflection and gap deviation within 1 %);
+  agreement check (peak midspan deflection and gap deviation within 1 %).  The baseline's
+  time moves between runs on this machine (1.24-1.88 s for the smooth track in six runs
+  of one hour, alone and with one BLAS thread alike), so it is timed in
+  ``--baseline-rounds`` rounds (3), each after ``--repeat`` runs of the toolbox: the
+  medians of both against each other, the baseline's fastest and slowest in the row;
 * its time split (set-up, irregularity inputs, ground phase, compiled kernel, girder free
   vibration, recording, result assembly) from a profile of the normal case, and the
   smooth track's ceiling: the baseline's CPU time over the profiled CPU time of the
@@ -80,9 +84,10 @@ def row(case: str, value: float, unit: str, target: str = "", ratio: float | Non
           f"{verdict(ok)} {verdict(cpu_ok)}", flush=True)
 
 
-def whole_run(sc, repeat: int, warm_up: bool = True) -> tuple[float, float, object]:
-    """Median wall and CPU time of ``Simulation(sc).run()`` (set-up included), after one
-    warm-up run (code compiled or loaded, profile grids built) unless ``warm_up`` is False."""
+def timed_runs(sc, repeat: int, warm_up: bool = True) -> tuple[list[float], list[float], object]:
+    """Wall and CPU times of ``repeat`` runs of ``Simulation(sc).run()`` (set-up included),
+    after one warm-up run (code compiled or loaded, profile grids built) unless ``warm_up``
+    is False, and the last result."""
     if warm_up:
         Simulation(sc).run()
     walls, cpus, res = [], [], None
@@ -91,7 +96,32 @@ def whole_run(sc, repeat: int, warm_up: bool = True) -> tuple[float, float, obje
         res = Simulation(sc).run()
         walls.append(time.perf_counter() - t0)
         cpus.append(time.process_time() - c0)
+    return walls, cpus, res
+
+
+def whole_run(sc, repeat: int, warm_up: bool = True) -> tuple[float, float, object]:
+    """Median wall and CPU time of :func:`timed_runs` and the last result."""
+    walls, cpus, res = timed_runs(sc, repeat, warm_up)
     return statistics.median(walls), statistics.median(cpus), res
+
+
+def against_baseline(sc, repeat: int, rounds: int) -> tuple[float, float, dict]:
+    """The toolbox's and the baseline's times on ``sc`` in ``rounds`` rounds, each
+    ``repeat`` toolbox runs then one baseline run (a drift of the machine's speed falls on
+    both alike): the toolbox's median wall and CPU time over all its runs, and the
+    baseline's comparison (:func:`baseline_numpy.compare`) of the last round with its
+    median wall and CPU time over the rounds and the fastest and slowest wall times."""
+    walls, cpus, bw, bc, c = [], [], [], [], {}
+    for r in range(rounds):
+        w, cp, _ = timed_runs(sc, repeat, warm_up=r == 0)
+        walls += w
+        cpus += cp
+        c = compare(sc)
+        bw.append(c["wall_s"])
+        bc.append(c["cpu_s"])
+    c.update(wall_s=statistics.median(bw), cpu_s=statistics.median(bc), wall_min_s=min(bw), wall_max_s=max(bw),
+             rounds=rounds)
+    return statistics.median(walls), statistics.median(cpus), c
 
 
 def child(code: str, env: dict | None = None, args: list[str] | None = None) -> dict:
@@ -151,6 +181,8 @@ def main() -> int:
     ap.add_argument("--repeat", type=int, default=5, help="repetitions of each timed run (median)")
     ap.add_argument("--first-repeat", type=int, default=3,
                     help="first runs with an empty code cache per layout (median; fastest and slowest shown)")
+    ap.add_argument("--baseline-rounds", type=int, default=3,
+                    help="rounds of --repeat toolbox runs then one baseline run per base case (medians over all)")
     ap.add_argument("--json", metavar="FILE", help="also write the rows as JSON")
     ap.add_argument("--readme", metavar="FILE", help="regenerate the Performance table in this README")
     ap.add_argument("--sweep-json", metavar="FILE", help="bench_sweep.py --json output to add to the table")
@@ -171,10 +203,10 @@ def main() -> int:
     grades = ("none",) if a.quick else ("none", "normal")
     for grade in grades:
         sc = base.replace(grade=grade)
-        t_tool, c_tool, res = whole_run(sc, rep)
-        c = compare(sc)
+        t_tool, c_tool, c = against_baseline(sc, rep, 1 if a.quick else a.baseline_rounds)
         label = "smooth track" if grade == "none" else "normal irregularity"
-        row(f"base case, {label}: solve_ivp RK45 baseline", c["wall_s"], "s", cpu=c["cpu_s"])
+        spread = f" (median of {c['rounds']}: {c['wall_min_s']:.2f}-{c['wall_max_s']:.2f} s)" if c["rounds"] > 1 else ""
+        row(f"base case, {label}: solve_ivp RK45 baseline{spread}", c["wall_s"], "s", cpu=c["cpu_s"])
         rel = max(c["rel_deflection"], c["rel_gap"])
         row("  baseline peak deflection / gap vs toolbox, relative", rel, "-", "< 0.01", None, rel < 0.01)
         r_w, r_c = c["wall_s"] / t_tool, c["cpu_s"] / c_tool
