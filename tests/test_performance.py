@@ -6,6 +6,10 @@ harmonic sum and against one evaluation per point."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from scipy import signal
@@ -305,6 +309,26 @@ def test_single_blas_thread_limits_and_restores():
     after = [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]
     assert inside and set(inside) == {1}
     assert after == before
+
+
+def test_single_blas_thread_limits_scipys_blas_loaded_after_the_first_block():
+    """In a fresh process whose first block runs before SciPy's linear algebra (and its
+    own BLAS library) is imported, a later block still limits that library to one thread
+    (the NumPy and SciPy wheels each bring an OpenBLAS)."""
+    pytest.importorskip("threadpoolctl")
+    code = ("import json, numpy\n"
+            "from maglev_ctrl.simulation.blas import single_blas_thread\n"
+            "with single_blas_thread():\n    pass\n"
+            "import scipy.linalg, threadpoolctl\n"
+            "scipy.linalg.solve(numpy.eye(3), numpy.ones(3))\n"
+            "with single_blas_thread():\n"
+            "    inside = [(i['filepath'], i['num_threads']) for i in threadpoolctl.threadpool_info()"
+            " if i['user_api'] == 'blas']\n"
+            "print(json.dumps(inside))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    inside = json.loads(out.stdout)
+    assert len({path for path, _ in inside}) >= 2  # NumPy's and SciPy's
+    assert {n for _, n in inside} == {1}, inside
 
 
 @pytest.mark.parametrize("m", [0, 1, 5])

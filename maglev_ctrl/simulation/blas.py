@@ -21,11 +21,17 @@ _CONTROLLER: list[Any] = []
 
 
 def single_blas_thread() -> ContextManager:
-    """A context manager: BLAS on one thread inside the block."""
+    """A context manager: BLAS on one thread inside the block (NumPy's and SciPy's
+    libraries, each its own OpenBLAS in the wheels)."""
     if not _CONTROLLER:
         try:
             from threadpoolctl import ThreadpoolController
         except ImportError:  # pragma: no cover - threadpoolctl is a dependency
             return nullcontext()
-        _CONTROLLER.append(ThreadpoolController())  # the libraries loaded by now (NumPy's, SciPy's)
+        # the controller knows the libraries loaded when it is made: SciPy's BLAS is loaded
+        # with scipy.linalg, which a run may import only later (its expm, its solves); left
+        # out, each of its calls ran two threads, whose spinning then took the other core
+        # (in a sweep: the other worker's)
+        import scipy.linalg  # noqa: F401
+        _CONTROLLER.append(ThreadpoolController())
     return _CONTROLLER[0].limit(limits=1, user_api="blas")
