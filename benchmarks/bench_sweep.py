@@ -14,8 +14,13 @@ the means (on a machine whose speed drifts by several per cent over minutes, the
 order's ratio scattered from 1.77x to 2.06x in five runs).  ``--rounds N`` repeats the
 whole measurement N times and holds the median round's speed-up against the target (one
 ABBA measurement scattered from 1.81x to 2.03x within an hour); every round's is printed.
-``--json FILE`` writes the figures for the README's table (``bench_simulate.py
---readme``)."""
+Before the timed legs one untimed sweep in one process warms this process up (``--cold``
+leaves it out): a process's first sweep is 4-8 % slower than its next ones, of either
+kind (three sweeps in one process: 39.2, 37.4 and 37.7 s, with 154, 32 and 35 thousand
+page faults; the allocator is still growing), and that first leg went to whichever kind
+comes first (the parallel one in ABBA).  The forked workers start from this process, so
+they start warm too.  ``--json FILE`` writes the figures for the README's table
+(``bench_simulate.py --readme``)."""
 
 from __future__ import annotations
 
@@ -42,6 +47,7 @@ def main() -> int:
     ap.add_argument("--abba", action="store_true",
                     help="time the sweeps in the order parallel, one process, one process, parallel and compare "
                          "the sums (a drift of the machine's speed over the measurement cancels to first order)")
+    ap.add_argument("--cold", action="store_true", help="no untimed warm-up sweep before the timed legs")
     ap.add_argument("--rounds", type=int, default=1,
                     help="repeat the measurement; the speed-up is the median of the rounds' (each listed)")
     a = ap.parse_args()
@@ -55,6 +61,10 @@ def main() -> int:
     tables: dict[int, list[list[dict]]] = {a.workers: [], 1: []}
     legs = (a.workers, 1, 1, a.workers) if a.abba else (a.workers, 1)
     with tempfile.TemporaryDirectory() as tmp:
+        if not a.cold:
+            t0 = time.perf_counter()
+            sweep.run_sweep(spec, Path(tmp) / "warm-up", workers=1)
+            print(f"untimed warm-up sweep in one process: {time.perf_counter() - t0:.1f} s", flush=True)
         for k, workers in enumerate(legs * max(1, a.rounds)):
             out = Path(a.keep) if a.keep and k == 0 else Path(tmp) / f"sweep{k}"
             t0 = time.perf_counter()
@@ -104,7 +114,7 @@ def main() -> int:
         with open(a.json, "w") as fh:
             json.dump({"runs": n, "workers": a.workers, "parallel_s": t_par, "serial_s": t_ser,
                        "speedup": t_ser / t_par, "side_by_side_slowdown": sum_p / sum_s,
-                       "startup_and_tail_s": tail, "load_average_end": load, "abba": a.abba,
+                       "startup_and_tail_s": tail, "load_average_end": load, "abba": a.abba, "cold": a.cold,
                        "times_parallel_s": times[a.workers], "times_serial_s": times[1],
                        "round_speedups": speedups}, fh, indent=1)
     return 0 if worst < 1e-9 else 1
