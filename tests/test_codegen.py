@@ -147,6 +147,24 @@ def test_damaged_library_is_rebuilt_with_one_warning(cache, damage):
 
 
 @needs_cc
+def test_entry_built_with_other_unit_options_is_rebuilt(cache, monkeypatch):
+    """An entry whose metadata records other options for the split units than this
+    version gives them (here: the loop units' vectoriser cost model of the version
+    before) is rebuilt, with one warning that says why, and then records these."""
+    fun = make_fun()
+    codegen.compiled(fun, NAME)
+    assert _meta(cache)["unit_options"] == codegen.unit_options() and codegen.verify_entry(NAME) is None
+    monkeypatch.setattr(codegen, "LOOP_FLAGS", tuple(w.replace("=cheap", "=very-cheap") for w in codegen.LOOP_FLAGS))
+    assert "-fvect-cost-model=very-cheap" in codegen.unit_options()["loops"]
+    assert "other options" in codegen.verify_entry(NAME)
+    f, warns = _compile_recording(fun)
+    assert len(warns) == 1 and "out of date" in str(warns[0].message) and "rebuilding" in str(warns[0].message)
+    assert _meta(cache)["builds"] == 2 and _meta(cache)["unit_options"] == codegen.unit_options()
+    assert codegen.verify_entry(NAME) is None
+    np.testing.assert_allclose(_values(f), _values(fun), rtol=1e-13, atol=1e-13)
+
+
+@needs_cc
 def test_missing_metadata_is_rebuilt(cache):
     fun = make_fun()
     codegen.compiled(fun, NAME)

@@ -78,7 +78,7 @@ except ImportError:  # pragma: no cover
     fcntl = None
 
 __all__ = ["compiler_available", "cache_dir", "compiled", "request", "Build", "meanwhile", "verify_entry",
-           "CompileWarning", "native_tag", "NATIVE_FLAG", "UNFUSED_FLAG"]
+           "unit_options", "CompileWarning", "native_tag", "NATIVE_FLAG", "UNFUSED_FLAG"]
 
 log = logging.getLogger("maglev_ctrl.codegen")
 
@@ -215,7 +215,8 @@ def unit_flags(cc: str, flags: list[str], loops: bool, longest: int = 0) -> list
 
 def verify_entry(name: str) -> str | None:
     """Why the cache entry ``name`` cannot be loaded, or None when it can: the library and
-    its metadata exist, the size and SHA-256 match, and it was built with this CasADi."""
+    its metadata exist, the size and SHA-256 match, and it was built with this CasADi and
+    this version's options for the translation units (:func:`unit_options`)."""
     so, meta_path, _ = _paths(name)
     if not so.exists():
         return "missing"
@@ -232,7 +233,17 @@ def verify_entry(name: str) -> str | None:
         return "library SHA-256 differs from its metadata"
     if meta.get("casadi_version") != ca.__version__:
         return f"built with CasADi {meta.get('casadi_version')}, this is {ca.__version__}"
+    if meta.get("unit_options") != unit_options():
+        return "built with other options for its translation units than this version's"
     return None
+
+
+def unit_options() -> dict:
+    """The options this version gives the translation units of a split file
+    (:func:`unit_flags`), as a library's metadata records them: an entry built with
+    others is rebuilt (the same graph compiled otherwise may round otherwise: the
+    vectorised loop code contracts multiply-adds differently)."""
+    return {"loops": list(LOOP_FLAGS), "long_straight": list(STRAIGHT_FLAGS), "long_function": LONG_FUNCTION}
 
 
 def _write_atomic(path: Path, data_from: Path | None = None, text: str | None = None) -> None:
@@ -318,7 +329,7 @@ def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE,
             "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": [*flags, *CFLAGS],
             "loop_units_cflags": unit_flags(cc, flags, True) if split else None,
             "long_straight_units_cflags": unit_flags(cc, flags, False, LONG_FUNCTION) if split else None,
-            "source_sha256": _sha256(src), "builds": builds + 1,
+            "unit_options": unit_options(), "source_sha256": _sha256(src), "builds": builds + 1,
             "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     with _WRITE_LOCK:  # atomic_write reads the process umask by setting it: one writer at a time
         _write_atomic(so, data_from=lib)
@@ -443,9 +454,11 @@ class Build:
             with _locked(lock_path):
                 now = verify_entry(name)  # another process may have built it while we waited
                 if now is not None or problem.startswith("cannot be loaded"):
-                    if (now or problem) != "missing":
-                        self._warnings.append(f"maglev_ctrl: compiled-code cache entry {so.name} is damaged "
-                                              f"({now or problem}); rebuilding it")
+                    why = now or problem
+                    if why != "missing":
+                        state = "is out of date" if why.startswith("built with") else "is damaged"
+                        self._warnings.append(f"maglev_ctrl: compiled-code cache entry {so.name} {state} "
+                                              f"({why}); rebuilding it")
                     _build(src, name, cc, self.what, self.optimize, self.processor_flags)
         except (RuntimeError, OSError) as exc:
             self._error = exc
