@@ -18,10 +18,11 @@ import time
 import warnings
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 import pytest
 
-from maglev_ctrl.simulation import codegen
+from maglev_ctrl.simulation import codegen, csplit
 
 ROOT = Path(__file__).resolve().parents[1]
 NAME = "cache_test_fun"
@@ -150,9 +151,17 @@ def test_damaged_library_is_rebuilt_with_one_warning(cache, damage):
 def test_entry_built_with_other_unit_options_is_rebuilt(cache, monkeypatch):
     """An entry whose metadata records other options for the split units than this
     version gives them (here: the loop units' vectoriser cost model of the version
-    before) is rebuilt, with one warning that says why, and then records these."""
-    fun = make_fun()
+    before) is rebuilt, with one warning that says why, and then records these.  (The
+    test's function is split at any length; a library compiled whole records none.)"""
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("a file is split only on a machine of two cores or more")
+    monkeypatch.setattr(codegen, "split_source", lambda text, parts: csplit.split_source(text, parts, min_lines=10))
+    x = ca.SX.sym("x", 120)
+    shape = ca.Function("shape", [x], [ca.sin(x) * ca.cos(2 * x) + x ** 2], {"never_inline": True})
+    X = ca.MX.sym("X", 120)  # loop code around a straight-line function: two kinds of unit
+    fun = ca.Function(NAME, [X], [shape(X) + 3.0 * ca.cos(X)])
     codegen.compiled(fun, NAME)
+    assert _meta(cache)["loop_units_cflags"] is not None  # compiled as a split file
     assert _meta(cache)["unit_options"] == codegen.unit_options() and codegen.verify_entry(NAME) is None
     monkeypatch.setattr(codegen, "LOOP_FLAGS", tuple(w.replace("=cheap", "=very-cheap") for w in codegen.LOOP_FLAGS))
     assert "-fvect-cost-model=very-cheap" in codegen.unit_options()["loops"]

@@ -215,8 +215,9 @@ def unit_flags(cc: str, flags: list[str], loops: bool, longest: int = 0) -> list
 
 def verify_entry(name: str) -> str | None:
     """Why the cache entry ``name`` cannot be loaded, or None when it can: the library and
-    its metadata exist, the size and SHA-256 match, and it was built with this CasADi and
-    this version's options for the translation units (:func:`unit_options`)."""
+    its metadata exist, the size and SHA-256 match, and it was built with this CasADi and,
+    when compiled as a split file, with this version's options for its translation units
+    (:func:`unit_options`)."""
     so, meta_path, _ = _paths(name)
     if not so.exists():
         return "missing"
@@ -233,7 +234,7 @@ def verify_entry(name: str) -> str | None:
         return "library SHA-256 differs from its metadata"
     if meta.get("casadi_version") != ca.__version__:
         return f"built with CasADi {meta.get('casadi_version')}, this is {ca.__version__}"
-    if meta.get("unit_options") != unit_options():
+    if meta.get("loop_units_cflags") is not None and meta.get("unit_options") != unit_options():
         return "built with other options for its translation units than this version's"
     return None
 
@@ -329,7 +330,7 @@ def _build(src: Path, name: str, cc: str, what: str, optimize: str = OPTIMIZE,
             "casadi_version": ca.__version__, "compiler": _compiler_id(cc), "cflags": [*flags, *CFLAGS],
             "loop_units_cflags": unit_flags(cc, flags, True) if split else None,
             "long_straight_units_cflags": unit_flags(cc, flags, False, LONG_FUNCTION) if split else None,
-            "unit_options": unit_options(), "source_sha256": _sha256(src), "builds": builds + 1,
+            "unit_options": unit_options() if split else None, "source_sha256": _sha256(src), "builds": builds + 1,
             "built_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     with _WRITE_LOCK:  # atomic_write reads the process umask by setting it: one writer at a time
         _write_atomic(so, data_from=lib)
